@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# Installs every Debian 12 package vlma needs (only those missing), then configures and
+# builds into build/. Idempotent: on a built tree it takes seconds.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+PACKAGES=(
+  build-essential cmake ninja-build pkg-config git ca-certificates
+  libeigen3-dev libopencv-dev libpcl-dev libceres-dev libsqlite3-dev
+  libgtest-dev libgmock-dev
+  libgrpc++-dev libgrpc-dev libprotobuf-dev protobuf-compiler protobuf-compiler-grpc
+  zlib1g-dev curl python3
+)
+
+missing=()
+for p in "${PACKAGES[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+if [ ${#missing[@]} -gt 0 ]; then
+  echo "[setup] installing ${#missing[@]} Debian packages: ${missing[*]}"
+  SUDO=""
+  [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
+else
+  echo "[setup] all ${#PACKAGES[@]} Debian packages present"
+fi
+
+BUILD_DIR=${VLMA_BUILD_DIR:-build}
+if [ ! -f "$BUILD_DIR/build.ninja" ]; then
+  cmake -S . -B "$BUILD_DIR" -G Ninja -DCMAKE_BUILD_TYPE=Release
+fi
+JOBS=${VLMA_JOBS:-$(nproc)}
+cmake --build "$BUILD_DIR" -j "$JOBS"
+echo "[setup] built into $BUILD_DIR/ (binaries in $BUILD_DIR/bin)"
