@@ -10,6 +10,7 @@ namespace vlma::sim {
 namespace {
 
 constexpr double kDeg = M_PI / 180.0;
+constexpr double kChainStride = ChainStride();
 
 /// Chaikin corner cutting, then resampling every ~0.1 m.
 std::vector<Eigen::Vector2d> Smooth(std::vector<Eigen::Vector2d> pts, bool closed) {
@@ -79,7 +80,7 @@ GroundTruthMotion::GroundTruthMotion(const Scene& scene, const MotionOptions& o)
       break;
   }
   if (o.chain_index >= 0) {
-    s0_ = 0.5 * coverage * o.chain_index + 0.5;
+    s0_ = kChainStride * coverage * o.chain_index + 0.5;
     dir_ = 1;
   }
   if (!closed_) {  // keep open routes inside their length

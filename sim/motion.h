@@ -19,13 +19,21 @@ enum class RouteMode {
 };
 const char* RouteModeName(RouteMode m);
 
+/// Chain sessions start ChainStride() windows apart: neighbours share 40 % of their route,
+/// sessions two apart are separated by a gap of 20 % of a window (no shared route).
+constexpr double ChainStride() { return 0.6; }
+/// Route length a chain of `sessions` windows of `window` metres needs.
+inline double ChainLength(int sessions, double window) {
+  return (ChainStride() * (sessions - 1) + 1.0) * window;
+}
+
 struct MotionOptions {
   double speed = 1.25;         ///< m/s, mean walking speed
   double duration = 60.0;      ///< s, of a full session (partial sessions walk less)
   RouteMode mode = RouteMode::kSame;
   double lateral_shift = 1.2;  ///< m, for kShifted
   double sensor_height = 1.7;  ///< m above ground
-  int chain_index = -1;        ///< >= 0: chain window k (start at k * half a window)
+  int chain_index = -1;        ///< >= 0: chain window k (start at k * ChainStride() windows)
   std::uint64_t seed = 1;
 };
 

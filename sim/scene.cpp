@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 
+#include "sim/motion.h"
 #include "sim/random.h"
 
 namespace vlma::sim {
@@ -219,6 +220,34 @@ void AddColumnSpecimen(Builder& b, double x, double y) {
   b.Box({fx, fy, 0.4f + h / 2}, {0.22f, 0.22f, h / 2}, Material::kFormwork);
 }
 
+/// Doors, electrical panels, pipes and signs along a wall running along x at `y`
+/// (normal = +1 or -1 towards the room).
+void AddWallFixtures(Builder& b, double x0, double x1, double y, double normal) {
+  Rng& rng = b.rng();
+  const auto fy = static_cast<float>(y + normal * 0.05);
+  b.BeginObject(false, Vector3f(static_cast<float>(0.5 * (x0 + x1)), fy, 2.0f));
+  for (double x = x0 + rng.Uniform(0.5, 2.0); x < x1 - 1.0; x += rng.Uniform(1.5, 4.0)) {
+    const double pick = rng.Uniform();
+    const auto fx = static_cast<float>(x);
+    if (pick < 0.25) {  // door
+      b.Box({fx, fy, 1.05f}, {0.5f, 0.05f, 1.05f}, Material::kSteel);
+    } else if (pick < 0.6) {  // electrical panel / switch box
+      const auto hw = static_cast<float>(rng.Uniform(0.2, 0.5)), hh = static_cast<float>(rng.Uniform(0.2, 0.5));
+      b.Box({fx, fy, static_cast<float>(rng.Uniform(1.2, 2.2))}, {hw, 0.1f, hh}, Material::kEquipment);
+    } else if (pick < 0.8) {  // notice board
+      b.Box({fx, fy, static_cast<float>(rng.Uniform(1.3, 2.0))}, {0.4f, 0.03f, 0.3f}, Material::kSign);
+    }
+  }
+  // Horizontal pipes and a cable tray along the wall.
+  const Eigen::Matrix3f along_x = Eigen::AngleAxisf(static_cast<float>(M_PI / 2), Vector3f::UnitY()).toRotationMatrix();
+  for (float z : {3.2f, 3.6f}) {
+    b.Cylinder({static_cast<float>(0.5 * (x0 + x1)), static_cast<float>(y + normal * 0.25), z}, 0.07f,
+               static_cast<float>(0.5 * (x1 - x0)), Material::kSteel, along_x);
+  }
+  b.Box({static_cast<float>(0.5 * (x0 + x1)), static_cast<float>(y + normal * 0.3), 4.2f},
+        {static_cast<float>(0.5 * (x1 - x0)), 0.2f, 0.04f}, Material::kSteel);
+}
+
 /// Fills a rectangle with lab content, avoiding the route corridor.
 void FillLabZone(Builder& b, const Vector2d& lo, const Vector2d& hi, int attempts, bool shelves) {
   Rng& rng = b.rng();
@@ -226,7 +255,7 @@ void FillLabZone(Builder& b, const Vector2d& lo, const Vector2d& hi, int attempt
     const double x = rng.Uniform(lo.x(), hi.x()), y = rng.Uniform(lo.y(), hi.y());
     const double pick = rng.Uniform();
     if (shelves && pick < 0.2) {
-      if (b.Claim(x, y, 1.8)) AddShelving(b, x, y, std::round(rng.Uniform(0, 2)) * M_PI / 2);
+      if (b.Claim(x, y, 1.3)) AddShelving(b, x, y, std::round(rng.Uniform(0, 2)) * M_PI / 2);
     } else if (pick < 0.4) {
       if (b.Claim(x, y, 0.9)) AddCabinet(b, x, y, rng.Uniform(0, M_PI), rng.Bernoulli(0.5));
     } else if (pick < 0.55) {
@@ -240,7 +269,7 @@ void FillLabZone(Builder& b, const Vector2d& lo, const Vector2d& hi, int attempt
 }
 
 void BuildLab(Scene& s, Builder& b, const SceneOptions& o) {
-  const double Lx = o.chain ? std::max(34.0, 0.5 * (o.sessions + 1) * o.route_length + 14.0) : 32.0;
+  const double Lx = o.chain ? std::max(34.0, ChainLength(o.sessions, o.route_length) + 14.0) : 32.0;
   const double Ly = 22.0, H = 10.0;
   if (o.chain) {
     s.route = {{5.0, 11.0}, {Lx - 5.0, 11.0}};
@@ -281,6 +310,8 @@ void BuildLab(Scene& s, Builder& b, const SceneOptions& o) {
       }
     }
   }
+  AddWallFixtures(b, 0.5, Lx - 0.5, 0.0, 1.0);
+  AddWallFixtures(b, 0.5, Lx - 0.5, Ly, -1.0);
   // Strong (reaction) wall along the north side.
   b.BeginObject(false, Vector3f(10, static_cast<float>(Ly) - 2.0f, 3));
   b.BoxMinMax({4.0f, fLy - 2.6f, 0}, {std::min(18.0f, fLx - 6), fLy - 1.2f, 6.0f}, Material::kFormwork);
@@ -290,11 +321,11 @@ void BuildLab(Scene& s, Builder& b, const SceneOptions& o) {
     FillLabZone(b, {1.0, 13.5}, {Lx - 1.0, Ly - 3.0}, static_cast<int>(Lx * 2.0), false);
   } else {
     for (double x : {10.0, 15.5, 21.0}) AddReactionFrame(b, x + rng.Uniform(-0.5, 0.5), 9.0, 13.0);
-    FillLabZone(b, {7.5, 8.5}, {24.5, 13.5}, 40, false);
-    FillLabZone(b, {0.8, 0.8}, {Lx - 0.8, 3.6}, 90, true);
-    FillLabZone(b, {0.8, 18.4}, {Lx - 0.8, Ly - 0.8}, 60, true);
-    FillLabZone(b, {0.8, 3.6}, {2.6, 18.4}, 25, true);
-    FillLabZone(b, {29.4, 3.6}, {Lx - 0.8, 18.4}, 25, true);
+    FillLabZone(b, {7.5, 8.5}, {24.5, 13.5}, 80, false);
+    FillLabZone(b, {0.8, 0.8}, {Lx - 0.8, 3.6}, 200, true);
+    FillLabZone(b, {0.8, 18.4}, {Lx - 0.8, Ly - 0.8}, 150, true);
+    FillLabZone(b, {0.8, 3.6}, {2.6, 18.4}, 60, true);
+    FillLabZone(b, {29.4, 3.6}, {Lx - 0.8, 18.4}, 60, true);
   }
   // Light fittings.
   for (double x = 4.0; x < Lx - 2.0; x += 5.0) {
@@ -371,7 +402,7 @@ void BuildBridge(Scene& s, Builder& b, const SceneOptions& o) {
   const double span = rng.Uniform(13.0, 17.0);
   double walk;
   if (o.chain) {
-    walk = 0.5 * (o.sessions + 1) * o.route_length + 2.0;
+    walk = ChainLength(o.sessions, o.route_length) + 2.0;
   } else {
     walk = std::max(12.0, (o.route_length - 4.0 * M_PI) / 2.0);
   }
@@ -473,7 +504,7 @@ void BuildBridge(Scene& s, Builder& b, const SceneOptions& o) {
     const double x = rng.Uniform(2, Lb - 2), y = rng.Bernoulli(0.5) ? rng.Uniform(-7.0, -4.0) : rng.Uniform(-12, -8);
     if (b.Claim(x, y, 2.6)) AddBridgeClutter(b, x, y);
   }
-  s.shade.push_back({Vector3f(-0.5f, -7.5f, -2.0f), Vector3f(fLb + 0.5f, 7.5f, soffit),
+  s.shade.push_back({Vector3f(-0.55f, -7.55f, -2.0f), Vector3f(fLb + 0.55f, 7.55f, soffit + 0.05f),
                      0.45f * (1.0f - static_cast<float>(o.darkness))});
   s.lighting.to_sun = Vector3f(0.4f, -0.35f, 0.85f).normalized();
   s.lighting.sun = 0.6f;

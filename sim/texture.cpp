@@ -247,7 +247,7 @@ float PaintedMetal(const SurfacePoint& p, float marks, bool vents) {
   const float k = p.level == TextureLevel::kNormal ? 1.0f : 0.25f;
   a += k * 0.04f * Fbm(p.uv.x(), p.uv.y(), p.seed, 1.0f, 4, 0.5f, fp);
   a -= k * 0.15f * Smoothstep(0.45f, 0.7f, ValueNoise(p.uv.x() * 2.0f, p.uv.y() * 0.3f, p.seed + 9u));
-  a += k * Spots(p.uv, 0.12f, 0.25f, 0.3f, p.seed + 3u, fp);
+  a += k * Spots(p.uv, 0.12f, 0.25f * k, 0.3f, p.seed + 3u, fp);
   if (vents && p.level == TextureLevel::kNormal && p.height > 1.0f && p.height < 1.5f) {
     a -= 0.25f * LineMask(PeriodicDistance(p.uv.y(), 0.04f), 0.008f, fp);
   }
@@ -257,6 +257,10 @@ float PaintedMetal(const SurfacePoint& p, float marks, bool vents) {
 
 float Natural(const SurfacePoint& p, float base, float amp, float freq, float spot_p) {
   const float fp = p.footprint;
+  if (p.level != TextureLevel::kNormal) {  // low: mown grass, fine gravel, dull foliage
+    amp *= 0.3f;
+    spot_p *= 0.1f;
+  }
   float a = base + amp * Fbm(p.uv.x(), p.uv.y(), p.seed, freq, 7, 0.6f, fp);
   a += Spots(p.uv, 0.06f, spot_p, 0.2f, p.seed + 5u, fp);
   a += Spots(p.uv, 0.25f, spot_p * 0.5f, 0.2f, p.seed + 7u, fp);
@@ -287,11 +291,17 @@ float Albedo(const SurfacePoint& p, const DamagePatch* const* patches, int num_p
     case Material::kEquipment: a = PaintedMetal(p, 0.45f, true); break;
     case Material::kCardboard: {
       a = 0.5f + 0.04f * Fbm(p.uv.x(), p.uv.y(), p.seed, 3.0f, 4, 0.5f, p.footprint);
-      a += 0.12f * LineMask(std::abs(p.uv.x() - 0.3f), 0.025f, p.footprint);
-      if (p.level == TextureLevel::kNormal) a += Marking(p.uv, 0.5f, 0.6f, p.seed, p.footprint);
+      if (p.level == TextureLevel::kNormal) {
+        a += 0.12f * LineMask(std::abs(p.uv.x() - 0.3f), 0.025f, p.footprint);
+        a += Marking(p.uv, 0.5f, 0.6f, p.seed, p.footprint);
+      }
       break;
     }
     case Material::kWood: {
+      if (p.level != TextureLevel::kNormal) {
+        a = 0.5f + 0.02f * Fbm(p.uv.x() * 0.2f, p.uv.y() * 4.0f, p.seed, 3.0f, 3, 0.6f, p.footprint);
+        break;
+      }
       a = 0.5f + 0.1f * Fbm(p.uv.x() * 0.2f, p.uv.y() * 4.0f, p.seed, 3.0f, 5, 0.6f, p.footprint);
       a -= 0.3f * LineMask(PeriodicDistance(p.uv.y(), 0.12f), 0.008f, p.footprint);
       break;
@@ -306,6 +316,10 @@ float Albedo(const SurfacePoint& p, const DamagePatch* const* patches, int num_p
       break;
     }
     case Material::kSign: {
+      if (p.level != TextureLevel::kNormal) {
+        a = 0.8f;
+        break;
+      }
       a = 0.85f - 1.8f * std::max(0.0f, -Marking(p.uv, 0.35f, 0.95f, p.seed, p.footprint));
       a -= 0.5f * LineMask(PeriodicDistance(p.uv.y(), 0.25f), 0.02f, p.footprint);
       break;

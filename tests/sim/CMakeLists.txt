@@ -1,0 +1,4 @@
+vlma_add_test(NAME sim_test
+  SOURCES sim_test.cpp
+  LIBS vlma_sim vlma_io vlma_core ${OpenCV_LIBS})
+target_include_directories(sim_test SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
