@@ -1,0 +1,3 @@
+vlma_add_test(NAME spline_test
+  SOURCES spline_test.cpp relative_filter_test.cpp
+  LIBS vlma_align vlma_core)
