@@ -2,6 +2,8 @@
 
 #include <cmath>
 
+#include <Eigen/LU>
+
 namespace vlma {
 
 const char* CameraModelName(CameraModel m) {
