@@ -24,6 +24,7 @@ struct Image {
 };
 
 /// Reads PNG/JPEG. `grayscale` converts colour to gray. DATA_LOSS on undecodable files.
+/// Pixels come as stored (EXIF orientation is not applied), so sizes match ProbeImageSize.
 Result<Image> ReadImage(const std::filesystem::path& path, bool grayscale = true);
 /// Writes by extension (.png, .jpg/.jpeg). jpeg_quality in [1, 100].
 Status WriteImage(const std::filesystem::path& path, const Image& image, int jpeg_quality = 92);

@@ -41,6 +41,17 @@ struct Trajectory {
 /// Quaternions must be unit within 1e-3 (then renormalised): a clearly non-unit one is an error.
 Result<Trajectory> ReadTum(const std::filesystem::path& path);
 Result<Trajectory> ParseTum(const std::string& text, const std::string& source_name);
+
+/// One problem on one line of a trajectory file (for loaders that report every problem).
+struct TrajectoryIssue {
+  int line = 0;        ///< 1-based
+  std::string field;   ///< e.g. "qw", "timestamp", "quaternion"; empty for whole-line problems
+  std::string message; ///< without the "file:line: field" prefix
+};
+/// Like ParseTum but does not stop at the first problem: every bad line is listed in
+/// `issues` and left out; a line whose stamp does not increase is listed and left out, so
+/// the result is always strictly increasing (and may be empty).
+Trajectory ParseTumLenient(const std::string& text, std::vector<TrajectoryIssue>* issues);
 Status WriteTum(const std::filesystem::path& path, const Trajectory& trajectory);
 
 /// KITTI poses: 12 numbers per line (3x4 row-major, cam0 poses). Timestamps come from
