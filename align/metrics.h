@@ -1,0 +1,159 @@
+#pragma once
+/// Evaluation metrics for an alignment: map density (CloudCompare), point-to-point cloud
+/// error, absolute pose error (APE, as evo computes it) and the ATE of an aligned target
+/// trajectory against where the drifting reference frame truly puts it.
+///
+/// Units: metres, seconds (options), nanoseconds (trajectory stamps). Densities are in
+/// points / m^2 (surface) and points / m^3 (volume).
+/// Frames follow core/types.h: T_a_b maps points in frame b into frame a.
+/// Thread safety: every function is pure (inputs are const, nothing is cached) and safe to
+/// call concurrently. Density and point-to-point errors run in parallel (OpenMP) internally;
+/// their results do not depend on the number of threads.
+/// Errors: invalid input (empty clouds/trajectories, bad options, nothing to evaluate) is
+/// INVALID_ARGUMENT with a message naming the problem; nothing is asserted.
+
+#include <cstddef>
+#include <limits>
+#include <string>
+
+#include "core/status.h"
+#include "core/types.h"
+#include "io/pointcloud.h"
+#include "io/trajectory.h"
+
+namespace vlma {
+
+// ------------------------------------------------------------------------------- density
+
+/// CloudCompare-style local density of a (merged reference + aligned target) map.
+struct DensityStats {
+  double asd = 0.0;     ///< average surface density, points / m^2: mean of N / (pi R^2)
+  double avd = 0.0;     ///< average volume density, points / m^3: mean of N / (4/3 pi R^3)
+  double radius = 0.0;  ///< R, metres (as requested)
+  size_t points = 0;    ///< points averaged over (finite points of the input)
+  double mean_neighbors = 0.0;     ///< mean N (each point counts itself, so >= 1)
+  size_t skipped_non_finite = 0;   ///< input points ignored because a coordinate is NaN/inf
+};
+
+/// For every finite point p counts N(p) = #{q : |q - p| <= R}, INCLUDING p itself (as
+/// CloudCompare does), and averages N / (pi R^2) (ASD) and N / (4/3 pi R^3) (AVD) over all
+/// points. Hence AVD / ASD = 3 / (4 R) exactly (3.75 at R = 0.2 m).
+/// Density depends on the sampling: to compare maps, downsample them the same way first
+/// (e.g. VoxelDownsample with the same voxel size) and use the same radius.
+/// Distances are evaluated in float (KdTree), relative to the cloud's centroid.
+/// INVALID_ARGUMENT if radius is not finite and > 0, if the cloud has no finite point, or if
+/// it has more than KdTree::kMaxPoints points.
+Result<DensityStats> ComputeDensity(const PointCloud& merged, double radius = 0.2);
+
+// ------------------------------------------------------------------- point-to-point error
+
+/// Diagnostics of PointToPointError.
+struct PointToPointInfo {
+  size_t used = 0;                ///< target points whose nearest reference point counted
+  size_t skipped_far = 0;         ///< target points with no reference point within max_distance
+  size_t skipped_non_finite = 0;  ///< non-finite points (target or reference) ignored
+  double mean = 0.0;              ///< metres, the returned value
+  double rmse = 0.0;              ///< metres
+  double median = 0.0;            ///< metres
+  double max = 0.0;               ///< metres
+};
+
+/// Mean over aligned target points (already in the reference frame) of the distance to the
+/// nearest reference point, metres. Target points whose nearest reference point is farther
+/// than max_distance (metres; infinity = keep all) are left out of the mean and counted in
+/// info->skipped_far. `info` (optional) receives counts and further statistics.
+/// INVALID_ARGUMENT if either cloud has no finite point, the reference has more than
+/// KdTree::kMaxPoints points, max_distance is NaN or <= 0, or no target point is within
+/// max_distance.
+Result<double> PointToPointError(const PointCloud& aligned_target, const PointCloud& reference,
+                                 double max_distance = std::numeric_limits<double>::infinity(),
+                                 PointToPointInfo* info = nullptr);
+
+// --------------------------------------------------------------------------------- APE
+
+struct ApeOptions {
+  /// Poses are paired when their stamps differ by at most this, seconds (inclusive, like
+  /// evo's max_diff). Must be finite and >= 0.
+  double max_time_difference_s = 0.01;
+  enum class Alignment {
+    kNone,  ///< compare positions as given
+    kSE3,   ///< first align the estimate to the reference: Umeyama on paired positions,
+            ///< rotation + translation, no scale (evo's --align)
+  };
+  Alignment alignment = Alignment::kNone;
+};
+
+/// Translation-part APE statistics, metres (evo's "APE w.r.t. translation part").
+struct ApeStats {
+  double rmse = 0.0;
+  double mean = 0.0;
+  double median = 0.0;  ///< mean of the two middle values for an even count (numpy)
+  double std = 0.0;     ///< population standard deviation (numpy ddof = 0)
+  double min = 0.0;
+  double max = 0.0;
+  size_t pairs = 0;     ///< number of evaluated pose pairs (= number of errors)
+  /// Alignment mode used: "none", "se3_umeyama" (ComputeApe) or "reference_local"
+  /// (ComputeAlignedAte).
+  std::string alignment;
+  /// Transform applied to the estimate before comparing (T_ref_est from Umeyama for kSE3;
+  /// identity otherwise).
+  Pose alignment_transform = Pose::Identity();
+};
+
+/// Name of an alignment mode as reported in ApeStats::alignment.
+const char* AlignmentName(ApeOptions::Alignment alignment);
+
+/// APE as evo computes it. Every estimate pose is paired with the reference pose of nearest
+/// stamp if |dt| <= max_time_difference_s (a reference pose may pair with several estimate
+/// poses; unpaired estimate poses are ignored). evo iterates over the shorter of the two
+/// trajectories; the result is the same whenever the estimate is not longer than the
+/// reference. For kSE3 the Umeyama transform is estimated from the paired positions and
+/// applied to the estimate. Error of a pair = |p_est - p_ref|.
+/// INVALID_ARGUMENT if a trajectory is empty or invalid (Trajectory::Validate), the options
+/// are invalid, no pose pairs, or (kSE3) the paired positions are degenerate (fewer than 3
+/// pairs or all collinear).
+Result<ApeStats> ComputeApe(const Trajectory& estimate, const Trajectory& reference,
+                            const ApeOptions& options = {});
+
+// ------------------------------------------------------------------- aligned-target ATE
+
+struct AlignedAteOptions {
+  /// Metres. Only target poses whose TRUE position lies within this of the reference's true
+  /// path (its nearest paired reference sample) are evaluated. Must be > 0 (inf allowed).
+  double max_distance = 5.0;
+  /// Seconds, inclusive. Tolerance for pairing by nearest stamp: aligned target with target
+  /// truth, and reference estimate with reference truth. Finite and >= 0.
+  double max_time_difference_s = 0.01;
+};
+
+/// ApeStats of the evaluated target poses (pairs = evaluated poses, alignment =
+/// "reference_local") plus what was left out.
+struct AlignedAteStats : ApeStats {
+  size_t skipped_far = 0;       ///< target poses farther than max_distance from the reference path
+  size_t skipped_unpaired = 0;  ///< aligned target poses with no target truth within tolerance
+  size_t reference_pairs = 0;   ///< reference estimate samples paired with reference truth
+};
+
+/// ATE of an aligned target trajectory in the reference session's world frame, measured
+/// against where the (itself drifting) reference estimate puts the target:
+///   aligned_target      T_refworld_target (the alignment's output), stamps t
+///   target_truth        T_asset_target (ground truth, any world frame "asset")
+///   reference_estimate  T_refworld_ref (the reference session's own SLAM estimate)
+///   reference_truth     T_asset_ref (ground truth in the same asset frame as target_truth;
+///                       may have more samples than reference_estimate)
+/// Reference estimate samples are paired with reference truth by nearest stamp within
+/// tolerance. For each aligned target pose (target truth by nearest stamp within tolerance),
+/// j = the paired reference sample whose true position is nearest the target's true position
+/// (KD-tree); if that is farther than max_distance the pose is skipped. Otherwise
+///   C_j = T_refworld_ref_est(j) * inv(T_asset_ref_true(j))   (local estimate-vs-truth)
+///   truth = C_j * T_asset_target(t),   error = |p_aligned - p_truth|.
+/// INVALID_ARGUMENT if a trajectory is empty or invalid, the options are invalid, no
+/// reference estimate sample pairs with reference truth, or no target pose gets evaluated
+/// (the message gives the skip counts).
+Result<AlignedAteStats> ComputeAlignedAte(const Trajectory& aligned_target,
+                                          const Trajectory& target_truth,
+                                          const Trajectory& reference_estimate,
+                                          const Trajectory& reference_truth,
+                                          const AlignedAteOptions& options = {});
+
+}  // namespace vlma
