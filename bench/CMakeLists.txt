@@ -1,0 +1,15 @@
+# Benchmarks. PCL appears only here, as the side-by-side baseline; its include paths,
+# definitions and link flags stay local to the bench target.
+# PCL's 2d/features components probe VTK optionally; the bench needs no visualisation, and
+# Debian's VTK config drags in MPI targets. Skip it (directory scope: bench/ only).
+set(CMAKE_DISABLE_FIND_PACKAGE_VTK TRUE)
+find_package(PCL 1.13 QUIET REQUIRED COMPONENTS common registration kdtree search)
+
+add_executable(registration_bench registration_bench.cpp)
+target_include_directories(registration_bench SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
+target_compile_definitions(registration_bench PRIVATE ${PCL_DEFINITIONS})
+target_link_libraries(registration_bench PRIVATE vlma_align vlma_io vlma_core ${PCL_LIBRARIES})
+# GCC 12 reports a false -Warray-bounds inside PCL's inlined SVD estimator (a 4-wide load of
+# an Eigen::Vector3f); it comes from PCL's headers, not ours, and only after inlining, which
+# the SYSTEM include does not silence.
+target_compile_options(registration_bench PRIVATE -Wno-array-bounds)
