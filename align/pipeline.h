@@ -1,0 +1,137 @@
+#pragma once
+/// The VLMA pipeline: aligns a target session's trajectory into a reference session's world
+/// frame. Stages (each reports counts, scores and timings):
+///   1. keyframes     reference keyframes every 2 m / 45 deg; target images at <= 5 Hz
+///   2. vpr           ORB + vocabulary trained on the reference + inverted-index query
+///   3. verify        essential-matrix RANSAC on the calibrated, undistorted keypoints
+///   4. lpr           ScanContext on 2R+1-scan aggregates (distance <= psi); gives yaw
+///   5. register      GICP of the aggregates in their world frames from an initial guess
+///                    built from eq. 4.5 and the best rotation known (E-matrix, ScanContext
+///                    yaw); fitness check on larger aggregates
+///   6. filter        robust consensus over the relative poses T_ref_target(t)
+///   7. trajectory    B-spline over T_ref_target(t) (vlma) or one transform (rigid modes)
+/// Methods: vlma (default), vlma-rigid, vma (visual only, best single transform), lma
+/// (ScanContext retrieval only, best single transform; works without images), gicp
+/// (whole-map GICP from the identity, the naive baseline).
+/// Frames: T_ref_target maps target-world points into the reference world frame; the
+/// aligned trajectory is T_refworld_lidar(t) = T_ref_target(t) * T_targetworld_lidar(t).
+/// Thread safety: AlignSessions is reentrant; it uses options.num_threads internally.
+
+#include <functional>
+#include <string>
+#include <vector>
+
+#include "align/aggregate.h"
+#include "align/features.h"
+#include "align/gicp.h"
+#include "align/keyframes.h"
+#include "align/relative_filter.h"
+#include "align/scancontext.h"
+#include "align/spline.h"
+#include "align/verify.h"
+#include "align/vocabulary.h"
+#include "core/status.h"
+#include "io/session.h"
+
+namespace vlma {
+
+enum class Method { kVlma, kVlmaRigid, kVma, kLma, kGicp };
+const char* MethodName(Method m);  ///< "vlma", "vlma-rigid", "vma", "lma", "gicp"
+Result<Method> ParseMethod(const std::string& name);
+
+/// The paper's registration resolution: aggregates at 0.15 m voxels.
+inline AggregateOptions PipelineAggregateDefaults() {
+  AggregateOptions a;
+  a.voxel = 0.15;
+  return a;
+}
+
+struct PipelineOptions {
+  Method method = Method::kVlma;
+  bool scancontext_filter = true;       ///< ablation switch (vlma modes)
+  bool geometric_verification = true;   ///< ablation switch (vlma and vma)
+  KeyframeOptions keyframes;
+  OrbOptions orb;
+  VocabularyOptions vocabulary;
+  size_t vpr_candidates = 1;            ///< top-k database results per target image
+  double vpr_min_score = 0.0;           ///< alpha; raw L1 scores depend on the vocabulary
+  VerifyOptions verify;
+  AggregateOptions aggregate = PipelineAggregateDefaults();  ///< R = 18, +-1 m crop, 0.15 m voxel
+  ScanContextOptions scancontext;
+  double scancontext_max_distance = 0.15;  ///< psi
+  GicpOptions gicp;
+  double fitness_max_distance = 1.0;    ///< m, pairs farther are outliers in the fitness check
+  double fitness_max_mean = 0.2;        ///< m, mean inlier distance accepted (xi)
+  double fitness_min_inlier_ratio = 0.5;
+  /// R of the aggregates of the fitness check; the paper uses 2R (36), equal to
+  /// aggregate.radius reuses the registration's aggregates (much cheaper).
+  int fitness_radius = 18;
+  RelativeFilterOptions filter;
+  SplineFitOptions spline;
+  int min_relative_poses = 2;           ///< fewer consistent poses: no_overlap
+  double lma_stride_s = 1.0;            ///< lma: one target query aggregate per this many s
+  double registration_stride_s = 1.0;   ///< at most one candidate registered per this many s
+  int num_threads = 2;
+
+  Status Validate() const;
+};
+
+/// One candidate match and every stage's verdict on it (a row of matches.csv).
+struct MatchCandidate {
+  TimeNs target_time = 0;
+  TimeNs reference_time = 0;
+  double bow_score = 0;          ///< vpr score (lma: 1 - ring-key distance)
+  bool verify_run = false;
+  bool verified = false;
+  size_t matches = 0, inliers = 0;
+  double inlier_ratio = 0;
+  bool lpr_run = false;
+  double sc_distance = 1.0;
+  double sc_yaw_deg = 0;
+  bool lpr_pass = false;
+  bool registered = false;
+  Pose T_ref_target = Pose::Identity();
+  int gicp_iterations = 0;
+  double fitness_mean = 0;       ///< m
+  double fitness_inlier_ratio = 0;
+  bool fitness_pass = false;
+  bool best_for_target = false;  ///< kept as the best-fitness match of its target time
+  bool filter_inlier = false;
+  std::string verdict;           ///< the first stage that rejected it, "thinned", or "accepted"
+};
+
+struct StageReport {
+  std::string name;
+  size_t in = 0, out = 0;   ///< candidates entering / passing the stage
+  double time_ms = 0;
+};
+
+struct AlignmentResult {
+  enum class Status { kAligned, kNoOverlap };
+  Status status = Status::kNoOverlap;
+  std::string message;                 ///< why no_overlap, or a summary
+  Method method = Method::kVlma;
+  std::vector<MatchCandidate> candidates;
+  std::vector<RelativePoseMeasurement> relative;  ///< accepted, filtered T_ref_target(t)
+  SE3Spline spline;                    ///< T_ref_target(t); constant in rigid modes
+  SplineFitSummary spline_summary;
+  Trajectory aligned;                  ///< target T_refworld_lidar at the target's stamps
+  std::vector<StageReport> stages;
+  size_t reference_keyframes = 0, target_queries = 0, vocabulary_words = 0;
+  double total_ms = 0;
+};
+
+/// stage name, fraction of the whole job done [0, 1].
+using PipelineProgress = std::function<void(const std::string& stage, double fraction)>;
+
+/// Aligns target into reference. Errors (bad options, missing data for the method, e.g.
+/// images for vlma/vma) are a non-ok status; "no overlap" is an ok result with
+/// status kNoOverlap.
+Result<AlignmentResult> AlignSessions(const Session& reference, const Session& target,
+                                      const PipelineOptions& options,
+                                      const PipelineProgress& progress = {});
+
+/// Applies T_ref_target(t) to every pose of the target trajectory.
+Trajectory ApplyAlignment(const SE3Spline& spline, const Trajectory& target);
+
+}  // namespace vlma

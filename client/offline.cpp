@@ -1,0 +1,256 @@
+#include "client/offline.h"
+
+#include <unistd.h>
+
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <iomanip>
+#include <iostream>
+#include <map>
+#include <set>
+#include <sstream>
+#include <string>
+
+#include "align/aggregate.h"
+#include "align/metrics.h"
+#include "align/pipeline.h"
+#include "client/outputs.h"
+#include "io/session.h"
+
+namespace vlma::cli {
+namespace {
+
+namespace fs = std::filesystem;
+
+/// --key value / --flag parsing with a clear message for anything unknown.
+class Args {
+ public:
+  Args(int argc, char** argv, std::vector<std::string> flags, std::vector<std::string> values) {
+    for (int i = 1; i < argc; ++i) {
+      const std::string a = argv[i];
+      if (std::find(flags.begin(), flags.end(), a) != flags.end()) {
+        flags_.insert(a);
+      } else if (std::find(values.begin(), values.end(), a) != values.end()) {
+        if (i + 1 >= argc) {
+          error_ = "missing value after ";
+          error_.append(a);
+          return;
+        }
+        set_[a] = argv[++i];
+      } else {
+        error_ = "unknown option '";
+        error_.append(a).append("'");
+        return;
+      }
+    }
+  }
+  const std::string& error() const { return error_; }
+  bool has(const std::string& k) const { return set_.count(k) > 0 || flags_.count(k) > 0; }
+  std::string get(const std::string& k, const std::string& def = "") const {
+    auto it = set_.find(k);
+    return it == set_.end() ? def : it->second;
+  }
+
+ private:
+  std::map<std::string, std::string> set_;
+  std::set<std::string> flags_;
+  std::string error_;
+};
+
+int BadInput(const std::string& msg) {
+  std::cerr << "vlma: " << msg << "\n";
+  return 2;
+}
+
+Result<Session> Load(const std::string& dir, const char* role) {
+  SessionReport report;
+  SessionLoadOptions lo;
+  auto s = LoadSession(dir, lo, &report);
+  if (!s.ok()) {
+    return Status(s.status().code(), std::string(role) + " session " + dir + ":\n" + report.ToString());
+  }
+  if (report.warnings() > 0) std::cerr << role << " session " << dir << ": " << report.warnings() << " warnings\n";
+  return s;
+}
+
+class ProgressBar {
+ public:
+  explicit ProgressBar(bool enabled) : enabled_(enabled && isatty(STDERR_FILENO)) {}
+  void operator()(const std::string& stage, double f) {
+    if (!enabled_) return;
+    const int width = 30, filled = static_cast<int>(std::clamp(f, 0.0, 1.0) * width);
+    std::fprintf(stderr, "\r%-10s [%s%s] %3.0f%%", stage.c_str(), std::string(static_cast<size_t>(filled), '#').c_str(),
+                 std::string(static_cast<size_t>(width - filled), '.').c_str(), 100 * f);
+    if (f >= 1.0) std::fprintf(stderr, "\n");
+    std::fflush(stderr);
+  }
+
+ private:
+  bool enabled_;
+};
+
+std::vector<size_t> AllScans(const Session& s) {
+  std::vector<size_t> v(s.scans.size());
+  for (size_t i = 0; i < v.size(); ++i) v[i] = i;
+  return v;
+}
+
+/// Map of a session in the reference world: its own poses, or the aligned trajectory.
+Result<PointCloud> SessionMap(const Session& s, double voxel, const Trajectory* aligned) {
+  ScanCacheOptions co;
+  co.capacity = 64;
+  ScanCache cache(s, co);
+  if (!aligned) return BuildMap(cache, AllScans(s), voxel);
+  std::vector<size_t> usable;
+  for (size_t i = 0; i < s.scans.size(); ++i) {
+    if (aligned->At(s.scans[i].stamp).ok()) usable.push_back(i);
+  }
+  const std::function<Pose(size_t)> pose = [&](size_t i) { return *aligned->At(s.scans[i].stamp); };
+  return BuildMap(cache, usable, voxel, &pose);
+}
+
+}  // namespace
+
+int AlignCommand(int argc, char** argv) {
+  const Args args(argc, argv, {"--no-scancontext", "--no-verify", "--quiet", "-h", "--help", "--no-map"},
+                  {"--reference", "--target", "--out", "--method", "--threads"});
+  if (args.has("-h") || args.has("--help")) {
+    std::cout << "usage: vlma align --reference REF --target TGT --out OUT [--method vlma|vlma-rigid|vma|lma|gicp]\n"
+                 "                  [--no-scancontext] [--no-verify] [--threads N] [--no-map] [--quiet]\n"
+                 "Writes OUT/aligned_trajectory.tum, relative_trajectory.tum, matches.csv, report.json,\n"
+                 "merged_map.ply, alignment.png. Exit 0 aligned, 3 no_overlap, 2 bad input.\n";
+    return 0;
+  }
+  if (!args.error().empty()) return BadInput(args.error());
+  if (!args.has("--reference") || !args.has("--target") || !args.has("--out")) {
+    return BadInput("align needs --reference, --target and --out");
+  }
+  PipelineOptions o;
+  auto method = ParseMethod(args.get("--method", "vlma"));
+  if (!method.ok()) return BadInput(method.status().message());
+  o.method = *method;
+  o.scancontext_filter = !args.has("--no-scancontext");
+  o.geometric_verification = !args.has("--no-verify");
+  if (args.has("--threads")) o.num_threads = std::atoi(args.get("--threads").c_str());
+  if (auto st = o.Validate(); !st.ok()) return BadInput(st.message());
+
+  auto ref = Load(args.get("--reference"), "reference");
+  if (!ref.ok()) return BadInput(ref.status().message());
+  auto tgt = Load(args.get("--target"), "target");
+  if (!tgt.ok()) return BadInput(tgt.status().message());
+  const fs::path out = args.get("--out");
+  std::error_code ec;
+  fs::create_directories(out, ec);
+  if (ec) return BadInput("cannot create " + out.string() + ": " + ec.message());
+
+  ProgressBar bar(!args.has("--quiet"));
+  auto r = AlignSessions(*ref, *tgt, o, [&](const std::string& s, double f) { bar(s, f); });
+  if (!r.ok()) return BadInput(r.status().ToString());
+  bar("done", 1.0);
+  const std::string ref_name = args.get("--reference"), tgt_name = args.get("--target");
+  Status st = WriteMatchesCsv(out / "matches.csv", *r);
+  if (st.ok()) st = WriteReportJson(out / "report.json", *r, ref_name, tgt_name);
+  if (st.ok()) st = WriteRelativeTrajectory(out / "relative_trajectory.tum", *r);
+  if (st.ok() && r->status == AlignmentResult::Status::kAligned) st = WriteTum(out / "aligned_trajectory.tum", r->aligned);
+  if (!st.ok()) return BadInput(st.ToString());
+  PointCloud ref_map, tgt_map;
+  if (!args.has("--no-map")) {
+    auto rm = SessionMap(*ref, 0.2, nullptr);
+    if (rm.ok()) ref_map = std::move(rm).value();
+    if (r->status == AlignmentResult::Status::kAligned) {
+      auto tm = SessionMap(*tgt, 0.2, &r->aligned);
+      if (tm.ok()) tgt_map = std::move(tm).value();
+    }
+    if (auto m = WriteMergedMap(out / "merged_map.ply", ref_map, tgt_map); !m.ok()) return BadInput(m.ToString());
+  }
+  if (auto f = WriteAlignmentFigure(out / "alignment.png", ref_map, ref->trajectory, tgt->trajectory, *r); !f.ok()) {
+    std::cerr << "warning: " << f.ToString() << "\n";
+  }
+  // Summary.
+  std::printf("%-14s %8s %8s %10s\n", "stage", "in", "out", "time_ms");
+  for (const auto& s : r->stages) std::printf("%-14s %8zu %8zu %10.1f\n", s.name.c_str(), s.in, s.out, s.time_ms);
+  std::printf("method %s: %s (%s), total %.1f s\n", MethodName(r->method),
+              r->status == AlignmentResult::Status::kAligned ? "aligned" : "no_overlap", r->message.c_str(),
+              r->total_ms / 1000.0);
+  std::printf("outputs in %s\n", out.string().c_str());
+  return r->status == AlignmentResult::Status::kAligned ? 0 : 3;
+}
+
+int EvaluateCommand(int argc, char** argv) {
+  const Args args(argc, argv, {"--json", "-h", "--help", "--no-maps"}, {"--reference", "--target", "--alignment", "--voxel"});
+  if (args.has("-h") || args.has("--help")) {
+    std::cout << "usage: vlma evaluate --reference REF --target TGT --alignment OUT [--voxel 0.05] [--no-maps] [--json]\n"
+                 "ATE (rmse, mean, median, max; evo conventions, no extra alignment) of OUT/aligned_trajectory.tum\n"
+                 "against the reference-local truth (both sessions need ground_truth.tum), within 5 m of the\n"
+                 "reference's true path; ASD/AVD at R = 0.2 m (CloudCompare) and point-to-point error of the\n"
+                 "merged maps. Writes OUT/evaluation.json.\n";
+    return 0;
+  }
+  if (!args.error().empty()) return BadInput(args.error());
+  if (!args.has("--reference") || !args.has("--target") || !args.has("--alignment")) {
+    return BadInput("evaluate needs --reference, --target and --alignment");
+  }
+  auto ref = Load(args.get("--reference"), "reference");
+  if (!ref.ok()) return BadInput(ref.status().message());
+  auto tgt = Load(args.get("--target"), "target");
+  if (!tgt.ok()) return BadInput(tgt.status().message());
+  const fs::path dir = args.get("--alignment");
+  auto aligned = ReadTum(dir / "aligned_trajectory.tum");
+  if (!aligned.ok()) return BadInput(aligned.status().message() + " (was the alignment successful?)");
+  std::ostringstream json;
+  json << std::setprecision(8) << "{";
+  bool first = true;
+  auto field = [&](const std::string& k, double v) {
+    json << (first ? "" : ", ") << "\"" << k << "\": " << v;
+    first = false;
+  };
+  if (ref->ground_truth && tgt->ground_truth) {
+    auto ate = ComputeAlignedAte(*aligned, *tgt->ground_truth, ref->trajectory, *ref->ground_truth);
+    if (ate.ok()) {
+      std::printf("ATE [m] (no extra alignment, target poses within 5 m of the reference path: %zu, skipped %zu)\n",
+                  ate->pairs, ate->skipped_far);
+      std::printf("  rmse %.4f  mean %.4f  median %.4f  std %.4f  max %.4f\n", ate->rmse, ate->mean, ate->median,
+                  ate->std, ate->max);
+      field("ate_rmse_m", ate->rmse);
+      field("ate_mean_m", ate->mean);
+      field("ate_median_m", ate->median);
+      field("ate_max_m", ate->max);
+      field("ate_poses", static_cast<double>(ate->pairs));
+      field("ate_skipped_far", static_cast<double>(ate->skipped_far));
+    } else {
+      std::printf("ATE: %s\n", ate.status().message().c_str());
+    }
+  } else {
+    std::printf("ATE: skipped (no ground_truth.tum in both sessions)\n");
+  }
+  if (!args.has("--no-maps")) {
+    const double voxel = std::atof(args.get("--voxel", "0.05").c_str());
+    auto rm = SessionMap(*ref, voxel, nullptr);
+    auto tm = SessionMap(*tgt, voxel, &aligned.value());
+    if (!rm.ok() || !tm.ok()) return BadInput("cannot build maps: " + (rm.ok() ? tm.status() : rm.status()).message());
+    PointCloud merged = *rm;
+    merged.points.insert(merged.points.end(), tm->points.begin(), tm->points.end());
+    merged.intensity.clear();
+    auto density = ComputeDensity(merged, 0.2);
+    PointToPointInfo p2p_info;
+    auto p2p = PointToPointError(*tm, *rm, std::numeric_limits<double>::infinity(), &p2p_info);
+    if (density.ok() && p2p.ok()) {
+      std::printf("maps (voxel %.2f m): ASD %.2f  AVD %.2f  P2P %.4f m (median %.4f) over %zu points\n", voxel,
+                  density->asd, density->avd, *p2p, p2p_info.median, density->points);
+      field("asd", density->asd);
+      field("avd", density->avd);
+      field("p2p_m", *p2p);
+      field("p2p_median_m", p2p_info.median);
+      field("map_voxel_m", voxel);
+    }
+  }
+  json << "}\n";
+  std::ofstream f(dir / "evaluation.json");
+  f << json.str();
+  if (args.has("--json")) std::cout << json.str();
+  return 0;
+}
+
+}  // namespace vlma::cli

@@ -1,0 +1,183 @@
+#include "client/outputs.h"
+
+#include <fstream>
+#include <iomanip>
+#include <sstream>
+
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "core/se3.h"
+
+namespace vlma::cli {
+namespace {
+
+const char* StatusName(AlignmentResult::Status s) {
+  return s == AlignmentResult::Status::kAligned ? "aligned" : "no_overlap";
+}
+
+std::string PoseJson(const Pose& T) {
+  std::ostringstream s;
+  s << std::setprecision(10) << "{\"translation\": [" << T.translation().x() << ", " << T.translation().y() << ", "
+    << T.translation().z() << "], \"rotation_deg\": " << RotationAngleDeg(T)
+    << ", \"yaw_deg\": " << Yaw(T.linear()) * 180.0 / M_PI << ", \"matrix\": [";
+  for (int r = 0; r < 4; ++r) {
+    s << (r ? ", " : "") << "[";
+    for (int c = 0; c < 4; ++c) s << (c ? ", " : "") << T.matrix()(r, c);
+    s << "]";
+  }
+  return s.str() + "]}";
+}
+
+std::string Escape(const std::string& in) {
+  std::string out;
+  for (char ch : in) {
+    if (ch == '"' || ch == '\\') out += '\\';
+    if (ch == '\n') {
+      out += "\\n";
+      continue;
+    }
+    out += ch;
+  }
+  return out;
+}
+
+}  // namespace
+
+Status WriteMatchesCsv(const std::filesystem::path& path, const AlignmentResult& r) {
+  std::ofstream f(path);
+  f << "target_time_ns,reference_time_ns,bow_score,verified,matches,inliers,inlier_ratio,sc_distance,"
+       "sc_yaw_deg,lpr_pass,registered,gicp_iterations,fitness_mean_m,fitness_inlier_ratio,fitness_pass,"
+       "best_for_target,filter_inlier,tx,ty,tz,yaw_deg,verdict\n";
+  f << std::setprecision(6);
+  for (const auto& c : r.candidates) {
+    f << c.target_time << ',' << c.reference_time << ',' << c.bow_score << ',' << c.verified << ',' << c.matches << ','
+      << c.inliers << ',' << c.inlier_ratio << ',' << c.sc_distance << ',' << c.sc_yaw_deg << ',' << c.lpr_pass << ','
+      << c.registered << ',' << c.gicp_iterations << ',' << c.fitness_mean << ',' << c.fitness_inlier_ratio << ','
+      << c.fitness_pass << ',' << c.best_for_target << ',' << c.filter_inlier << ',' << c.T_ref_target.translation().x()
+      << ',' << c.T_ref_target.translation().y() << ',' << c.T_ref_target.translation().z() << ','
+      << Yaw(c.T_ref_target.linear()) * 180.0 / M_PI << ',' << c.verdict << '\n';
+  }
+  if (!f) return Internal("cannot write " + path.string());
+  return Status::Ok();
+}
+
+Status WriteReportJson(const std::filesystem::path& path, const AlignmentResult& r, const std::string& reference,
+                       const std::string& target) {
+  std::ostringstream j;
+  j << std::setprecision(10);
+  j << "{\n  \"status\": \"" << StatusName(r.status) << "\",\n  \"message\": \"" << Escape(r.message) << "\",\n";
+  j << "  \"method\": \"" << MethodName(r.method) << "\",\n";
+  j << "  \"reference\": \"" << Escape(reference) << "\",\n  \"target\": \"" << Escape(target) << "\",\n";
+  j << "  \"counts\": {\"reference_keyframes\": " << r.reference_keyframes << ", \"target_queries\": " << r.target_queries
+    << ", \"vocabulary_words\": " << r.vocabulary_words << ", \"candidates\": " << r.candidates.size()
+    << ", \"relative_poses\": " << r.relative.size() << "},\n";
+  j << "  \"stages\": [";
+  for (size_t i = 0; i < r.stages.size(); ++i) {
+    const auto& s = r.stages[i];
+    j << (i ? ", " : "") << "\n    {\"name\": \"" << s.name << "\", \"in\": " << s.in << ", \"out\": " << s.out
+      << ", \"time_ms\": " << s.time_ms << "}";
+  }
+  j << "\n  ],\n  \"total_time_ms\": " << r.total_ms << ",\n";
+  if (r.status == AlignmentResult::Status::kAligned) {
+    const auto& p = r.spline.parameters();
+    j << "  \"transform\": {\"kind\": \"" << (r.spline.is_constant() ? "rigid" : "spline")
+      << "\", \"control_poses\": " << p.control_poses.size() << ", \"knot_spacing_s\": "
+      << r.spline_summary.knot_spacing_s << ", \"valid_begin_ns\": " << p.valid_begin << ", \"valid_end_ns\": "
+      << p.valid_end << ",\n    \"T_ref_target_first\": " << PoseJson(r.spline.Evaluate(p.valid_begin))
+      << ",\n    \"T_ref_target_last\": " << PoseJson(r.spline.Evaluate(p.valid_end)) << ",\n    \"knots\": [";
+    for (size_t i = 0; i < p.control_poses.size(); ++i) {
+      j << (i ? ", " : "") << "\n      {\"t_ns\": " << (i < p.knot_times.size() ? p.knot_times[i] : 0)
+        << ", \"T\": " << PoseJson(p.control_poses[i]) << "}";
+    }
+    j << "]},\n  \"spline_fit\": {\"converged\": " << (r.spline_summary.converged ? "true" : "false")
+      << ", \"iterations\": " << r.spline_summary.iterations << ", \"initial_cost\": " << r.spline_summary.initial_cost
+      << ", \"final_cost\": " << r.spline_summary.final_cost << ", \"time_ms\": " << r.spline_summary.time_ms << "}\n";
+  } else {
+    j << "  \"transform\": null\n";
+  }
+  j << "}\n";
+  std::ofstream f(path);
+  f << j.str();
+  if (!f) return Internal("cannot write " + path.string());
+  return Status::Ok();
+}
+
+Status WriteRelativeTrajectory(const std::filesystem::path& path, const AlignmentResult& r) {
+  Trajectory t;
+  for (const auto& m : r.relative) {
+    if (!t.stamps.empty() && m.target_time <= t.stamps.back()) continue;
+    t.stamps.push_back(m.target_time);
+    t.poses.push_back(m.T_ref_target);
+  }
+  return WriteTum(path, t);
+}
+
+Status WriteMergedMap(const std::filesystem::path& path, const PointCloud& ref, const PointCloud& tgt) {
+  PointCloud merged;
+  std::vector<std::array<unsigned char, 3>> colors;
+  for (const auto& p : ref.points) {
+    merged.points.push_back(p);
+    colors.push_back({120, 190, 120});
+  }
+  for (const auto& p : tgt.points) {
+    merged.points.push_back(p);
+    colors.push_back({60, 110, 230});
+  }
+  return WritePly(path, merged, PlyEncoding::kBinaryLittleEndian, &colors);
+}
+
+Status WriteAlignmentFigure(const std::filesystem::path& path, const PointCloud& ref_map, const Trajectory& ref,
+                            const Trajectory& before, const AlignmentResult& r) {
+  // Bounds over everything drawn.
+  Eigen::Vector2d lo(1e18, 1e18), hi(-1e18, -1e18);
+  auto grow = [&](const Eigen::Vector3d& p) {
+    lo = lo.cwiseMin(p.head<2>());
+    hi = hi.cwiseMax(p.head<2>());
+  };
+  for (const auto& T : ref.poses) grow(T.translation());
+  for (const auto& T : before.poses) grow(T.translation());
+  for (const auto& T : r.aligned.poses) grow(T.translation());
+  const Eigen::Vector2d margin(10, 10);
+  lo -= margin;
+  hi += margin;
+  const int W = 1400;
+  const double scale = W / std::max(hi.x() - lo.x(), 1.0);
+  const int H = std::clamp(static_cast<int>((hi.y() - lo.y()) * scale), 200, 2400);
+  const double s = std::min(scale, H / std::max(hi.y() - lo.y(), 1.0));
+  cv::Mat img(H + 60, W, CV_8UC3, cv::Scalar(255, 255, 255));
+  auto px = [&](const Eigen::Vector3d& p) {
+    return cv::Point(static_cast<int>((p.x() - lo.x()) * s), H - static_cast<int>((p.y() - lo.y()) * s));
+  };
+  for (size_t i = 0; i < ref_map.size(); i += 3) {
+    const cv::Point q = px(ref_map.points[i].cast<double>());
+    if (q.x >= 0 && q.y >= 0 && q.x < W && q.y < H) img.at<cv::Vec3b>(q) = cv::Vec3b(190, 190, 190);
+  }
+  auto draw = [&](const Trajectory& t, const cv::Scalar& color, int thickness) {
+    for (size_t i = 1; i < t.size(); ++i) cv::line(img, px(t.poses[i - 1].translation()), px(t.poses[i].translation()), color, thickness, cv::LINE_AA);
+  };
+  draw(ref, cv::Scalar(60, 160, 60), 2);
+  draw(before, cv::Scalar(80, 80, 220), 1);
+  draw(r.aligned, cv::Scalar(220, 110, 40), 2);
+  for (const auto& m : r.relative) {
+    auto tp = r.aligned.At(m.target_time);
+    if (tp.ok()) cv::circle(img, px(tp->translation()), 4, cv::Scalar(0, 190, 255), 2, cv::LINE_AA);
+  }
+  const int y0 = H + 20;
+  auto legend = [&](int x, const cv::Scalar& c, const std::string& text) {
+    cv::line(img, {x, y0}, {x + 30, y0}, c, 3);
+    cv::putText(img, text, {x + 36, y0 + 5}, cv::FONT_HERSHEY_SIMPLEX, 0.5, cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
+  };
+  legend(10, cv::Scalar(60, 160, 60), "reference trajectory");
+  legend(260, cv::Scalar(80, 80, 220), "target before");
+  legend(460, cv::Scalar(220, 110, 40), "target aligned");
+  legend(680, cv::Scalar(0, 190, 255), "accepted matches");
+  std::ostringstream info;
+  info << MethodName(r.method) << ": " << StatusName(r.status) << ", " << r.relative.size() << " relative poses; 10 m = "
+       << static_cast<int>(10 * s) << " px";
+  cv::putText(img, info.str(), {10, y0 + 30}, cv::FONT_HERSHEY_SIMPLEX, 0.5, cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
+  if (!cv::imwrite(path.string(), img)) return Internal("cannot write " + path.string());
+  return Status::Ok();
+}
+
+}  // namespace vlma::cli

@@ -1,0 +1,28 @@
+#pragma once
+/// Files written by `vlma align`: matches.csv, report.json, relative_trajectory.tum,
+/// merged_map.ply and alignment.png (top-down figure). All in the reference world frame.
+
+#include <filesystem>
+#include <string>
+
+#include "align/pipeline.h"
+#include "core/status.h"
+#include "io/pointcloud.h"
+#include "io/session.h"
+
+namespace vlma::cli {
+
+Status WriteMatchesCsv(const std::filesystem::path& path, const AlignmentResult& r);
+Status WriteReportJson(const std::filesystem::path& path, const AlignmentResult& r,
+                       const std::string& reference, const std::string& target);
+Status WriteRelativeTrajectory(const std::filesystem::path& path, const AlignmentResult& r);
+/// Reference map (grey-green) + aligned target map (blue), PLY with colours.
+Status WriteMergedMap(const std::filesystem::path& path, const PointCloud& reference_map,
+                      const PointCloud& target_map);
+/// Top-down view: reference map and trajectory, target before (raw) and after alignment,
+/// accepted matches.
+Status WriteAlignmentFigure(const std::filesystem::path& path, const PointCloud& reference_map,
+                            const Trajectory& reference, const Trajectory& target_before,
+                            const AlignmentResult& r);
+
+}  // namespace vlma::cli
