@@ -12,7 +12,10 @@
 /// Frames: T_target_source maps source-frame points into the target frame (metres).
 /// Threads: the heavy loops (covariances, correspondences, normal equations) run on
 /// `num_threads` OpenMP threads. Sums are formed per fixed block of points and added in a
-/// fixed order, so results are identical for any thread count.
+/// fixed order, so results are identical for any thread count. An alignment runs about
+/// eight short parallel loops; when other CPU-bound processes share the cores, libgomp's
+/// default spin-waiting can cost a scheduler slice (~12 ms) per loop, so run such
+/// deployments with OMP_WAIT_POLICY=passive (measured: 2 threads 76 -> 31 ms under load).
 /// Nothing here asserts on user input: bad options or clouds give INVALID_ARGUMENT naming
 /// the problem.
 

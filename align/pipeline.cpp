@@ -372,12 +372,15 @@ Status LidarCandidates(const Session& ref, const Session& tgt, AggregateStore& r
     c.sc_yaw_deg = -m->front().distance.yaw_rad * 180.0 / M_PI;
     c.lpr_pass = true;
     c.bow_score = 1.0 - c.sc_distance;
+    c.lidar_retrieved = true;
     hit[q] = 1;
   }
   for (size_t q = 0; q < queries.size(); ++q) {
     if (hit[q]) res.candidates.push_back(found[q]);
   }
-  res.stages.push_back({"lpr_retrieval", queries.size(), res.candidates.size(), MsSince(t0)});
+  size_t found_count = 0;
+  for (char h : hit) found_count += h != 0;
+  res.stages.push_back({"lpr_retrieval", queries.size(), found_count, MsSince(t0)});
   return Status::Ok();
 }
 
@@ -440,10 +443,15 @@ Result<AlignmentResult> AlignSessions(const Session& ref, const Session& tgt, co
     return res;
   }
 
-  if (UsesImages(o.method)) {
-    VLMA_RETURN_IF_ERROR(VisualCandidates(ref, tgt, o, res, progress));
-  } else {
+  const bool vlma_mode = o.method == Method::kVlma || o.method == Method::kVlmaRigid;
+  if (UsesImages(o.method)) VLMA_RETURN_IF_ERROR(VisualCandidates(ref, tgt, o, res, progress));
+  if (o.method == Method::kLma || (vlma_mode && o.lidar_retrieval)) {
+    const size_t keyframes = res.reference_keyframes, queries = res.target_queries;
     VLMA_RETURN_IF_ERROR(LidarCandidates(ref, tgt, ref_store, tgt_store, o, res));
+    if (o.method != Method::kLma) {  // keep the visual counts in the report
+      res.reference_keyframes = keyframes;
+      res.target_queries = queries;
+    }
   }
   Report(progress, "lpr", 0.45);
 
@@ -457,11 +465,13 @@ Result<AlignmentResult> AlignSessions(const Session& ref, const Session& tgt, co
   const TimeNs stride = std::max<TimeNs>(1, FromSeconds(o.registration_stride_s));
   for (size_t i = 0; i < res.candidates.size(); ++i) {
     const auto& c = res.candidates[i];
-    if (!(c.verified || o.method == Method::kLma)) continue;
+    if (!(c.verified || c.lidar_retrieved)) continue;
     const TimeNs slot = (c.target_time - tgt.trajectory.begin_time()) / stride;
     auto it = per_slot.find(slot);
     auto better = [&](const MatchCandidate& x, const MatchCandidate& y) {
-      return std::tie(x.inliers, x.bow_score) > std::tie(y.inliers, y.bow_score);
+      // Visually verified first (inliers), then the score.
+      return std::make_tuple(!x.lidar_retrieved, x.inliers, x.bow_score) >
+             std::make_tuple(!y.lidar_retrieved, y.inliers, y.bow_score);
     };
     if (it == per_slot.end() || better(c, res.candidates[it->second])) per_slot[slot] = i;
   }
@@ -469,13 +479,15 @@ Result<AlignmentResult> AlignSessions(const Session& ref, const Session& tgt, co
   for (const auto& [slot, i] : per_slot) todo.push_back(i);
   for (size_t i = 0; i < res.candidates.size(); ++i) {
     auto& c = res.candidates[i];
-    if ((c.verified || o.method == Method::kLma) &&
+    if ((c.verified || c.lidar_retrieved) &&
         std::find(todo.begin(), todo.end(), i) == todo.end()) c.verdict = "thinned";
   }
   if (lpr) {
     lpr_in = todo.size();
 #pragma omp parallel for schedule(dynamic) num_threads(o.num_threads)
-    for (size_t k = 0; k < todo.size(); ++k) RunLpr(ref_store, tgt_store, res.candidates[todo[k]], o);
+    for (size_t k = 0; k < todo.size(); ++k) {
+      if (!res.candidates[todo[k]].lidar_retrieved) RunLpr(ref_store, tgt_store, res.candidates[todo[k]], o);
+    }
     std::vector<size_t> kept;
     for (size_t i : todo) {
       if (res.candidates[i].lpr_pass) kept.push_back(i);
@@ -502,7 +514,10 @@ Result<AlignmentResult> AlignSessions(const Session& ref, const Session& tgt, co
     c.gicp_iterations = r.iterations;
     c.fitness_mean = r.fitness_mean;
     c.fitness_inlier_ratio = r.fitness_inlier_ratio;
-    c.fitness_pass = r.ok && r.fitness_mean <= o.fitness_max_mean && r.fitness_inlier_ratio >= o.fitness_min_inlier_ratio;
+    const bool lidar_only = c.lidar_retrieved && !c.verified;
+    const double max_mean = lidar_only ? o.lidar_only_max_mean : o.fitness_max_mean;
+    const double min_ratio = lidar_only ? o.lidar_only_min_inlier_ratio : o.fitness_min_inlier_ratio;
+    c.fitness_pass = r.ok && r.fitness_mean <= max_mean && r.fitness_inlier_ratio >= min_ratio;
     const size_t n = ++done;
     if (progress) {
       std::lock_guard<std::mutex> lock(progress_mutex);
@@ -540,7 +555,6 @@ Result<AlignmentResult> AlignSessions(const Session& ref, const Session& tgt, co
     m.anchor_target = p.ok() ? Eigen::Vector3d(p->translation()) : Eigen::Vector3d::Zero();
     meas.push_back(m);
   }
-  const bool vlma_mode = o.method == Method::kVlma || o.method == Method::kVlmaRigid;
   if (vlma_mode && !meas.empty()) {
     auto f = FilterRelativePoses(meas, o.filter);
     if (!f.ok()) return f.status();

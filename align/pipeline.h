@@ -50,6 +50,10 @@ struct PipelineOptions {
   Method method = Method::kVlma;
   bool scancontext_filter = true;       ///< ablation switch (vlma modes)
   bool geometric_verification = true;   ///< ablation switch (vlma and vma)
+  /// vlma modes: also propose ScanContext ring-key retrievals (rotation invariant), so
+  /// places revisited in the opposite direction, which cameras cannot match, still get
+  /// candidates; they are checked by registration fitness and the consensus filter.
+  bool lidar_retrieval = true;
   KeyframeOptions keyframes;
   OrbOptions orb;
   VocabularyOptions vocabulary;
@@ -61,8 +65,14 @@ struct PipelineOptions {
   double scancontext_max_distance = 0.15;  ///< psi
   GicpOptions gicp;
   double fitness_max_distance = 1.0;    ///< m, pairs farther are outliers in the fitness check
-  double fitness_max_mean = 0.2;        ///< m, mean inlier distance accepted (xi)
-  double fitness_min_inlier_ratio = 0.5;
+  /// Fitness check (the paper's xi, tightened: at 0.15 m voxels a true overlap gives
+  /// ~0.10 m mean distance with ~99 % of points within fitness_max_distance).
+  double fitness_max_mean = 0.15;       ///< m, mean inlier distance accepted
+  double fitness_min_inlier_ratio = 0.9;
+  /// Stricter check for candidates with no visual support (lidar retrieval only):
+  /// repetitive structure (girders, piers) fits "well" on the wrong bridge too.
+  double lidar_only_max_mean = 0.125;   ///< m
+  double lidar_only_min_inlier_ratio = 0.95;
   /// R of the aggregates of the fitness check; the paper uses 2R (36), equal to
   /// aggregate.radius reuses the registration's aggregates (much cheaper).
   int fitness_radius = 18;
@@ -80,7 +90,8 @@ struct PipelineOptions {
 struct MatchCandidate {
   TimeNs target_time = 0;
   TimeNs reference_time = 0;
-  double bow_score = 0;          ///< vpr score (lma: 1 - ring-key distance)
+  double bow_score = 0;          ///< vpr score (lidar retrieval: 1 - ScanContext distance)
+  bool lidar_retrieved = false;  ///< proposed by ScanContext retrieval, not by vpr
   bool verify_run = false;
   bool verified = false;
   size_t matches = 0, inliers = 0;

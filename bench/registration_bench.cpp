@@ -285,6 +285,10 @@ int main(int argc, char** argv) {
   std::printf("clouds: target %zu -> %zu, source %zu -> %zu points (voxel %.3f m)\n",
               input.raw_target, input.target.size(), input.raw_source, input.source.size(),
               args.voxel);
+  const char* wait_policy = std::getenv("OMP_WAIT_POLICY");
+  std::printf("OMP_WAIT_POLICY=%s (passive avoids spin-wait stalls when other processes "
+              "load the cores)\n",
+              wait_policy != nullptr ? wait_policy : "(unset: libgomp default)");
   std::printf("reference: %.3f m, %.3f deg; guess: identity; max corr %.2f m, max iter %d, "
               "k %d, repeat %d\n\n",
               vlma::TranslationNorm(input.reference), vlma::RotationAngleDeg(input.reference),

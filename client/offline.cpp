@@ -114,11 +114,11 @@ Result<PointCloud> SessionMap(const Session& s, double voxel, const Trajectory* 
 }  // namespace
 
 int AlignCommand(int argc, char** argv) {
-  const Args args(argc, argv, {"--no-scancontext", "--no-verify", "--quiet", "-h", "--help", "--no-map"},
+  const Args args(argc, argv, {"--no-scancontext", "--no-verify", "--no-lidar-retrieval", "--quiet", "-h", "--help", "--no-map"},
                   {"--reference", "--target", "--out", "--method", "--threads"});
   if (args.has("-h") || args.has("--help")) {
     std::cout << "usage: vlma align --reference REF --target TGT --out OUT [--method vlma|vlma-rigid|vma|lma|gicp]\n"
-                 "                  [--no-scancontext] [--no-verify] [--threads N] [--no-map] [--quiet]\n"
+                 "                  [--no-scancontext] [--no-verify] [--no-lidar-retrieval] [--threads N] [--no-map] [--quiet]\n"
                  "Writes OUT/aligned_trajectory.tum, relative_trajectory.tum, matches.csv, report.json,\n"
                  "merged_map.ply, alignment.png. Exit 0 aligned, 3 no_overlap, 2 bad input.\n";
     return 0;
@@ -133,6 +133,7 @@ int AlignCommand(int argc, char** argv) {
   o.method = *method;
   o.scancontext_filter = !args.has("--no-scancontext");
   o.geometric_verification = !args.has("--no-verify");
+  o.lidar_retrieval = !args.has("--no-lidar-retrieval");
   if (args.has("--threads")) o.num_threads = std::atoi(args.get("--threads").c_str());
   if (auto st = o.Validate(); !st.ok()) return BadInput(st.message());
 

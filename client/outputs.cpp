@@ -46,12 +46,12 @@ std::string Escape(const std::string& in) {
 
 Status WriteMatchesCsv(const std::filesystem::path& path, const AlignmentResult& r) {
   std::ofstream f(path);
-  f << "target_time_ns,reference_time_ns,bow_score,verified,matches,inliers,inlier_ratio,sc_distance,"
+  f << "target_time_ns,reference_time_ns,bow_score,lidar_retrieved,verified,matches,inliers,inlier_ratio,sc_distance,"
        "sc_yaw_deg,lpr_pass,registered,gicp_iterations,fitness_mean_m,fitness_inlier_ratio,fitness_pass,"
        "best_for_target,filter_inlier,tx,ty,tz,yaw_deg,verdict\n";
   f << std::setprecision(6);
   for (const auto& c : r.candidates) {
-    f << c.target_time << ',' << c.reference_time << ',' << c.bow_score << ',' << c.verified << ',' << c.matches << ','
+    f << c.target_time << ',' << c.reference_time << ',' << c.bow_score << ',' << c.lidar_retrieved << ',' << c.verified << ',' << c.matches << ','
       << c.inliers << ',' << c.inlier_ratio << ',' << c.sc_distance << ',' << c.sc_yaw_deg << ',' << c.lpr_pass << ','
       << c.registered << ',' << c.gicp_iterations << ',' << c.fitness_mean << ',' << c.fitness_inlier_ratio << ','
       << c.fitness_pass << ',' << c.best_for_target << ',' << c.filter_inlier << ',' << c.T_ref_target.translation().x()

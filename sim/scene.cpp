@@ -269,13 +269,17 @@ void FillLabZone(Builder& b, const Vector2d& lo, const Vector2d& hi, int attempt
 }
 
 void BuildLab(Scene& s, Builder& b, const SceneOptions& o) {
-  const double Lx = o.chain ? std::max(34.0, ChainLength(o.sessions, o.route_length) + 14.0) : 32.0;
-  const double Ly = 22.0, H = 10.0;
+  // The hall itself depends on the seed: a different seed is a different building.
+  Rng& shell = b.rng();
+  const double Lx = o.chain ? std::max(34.0, ChainLength(o.sessions, o.route_length) + 14.0)
+                            : shell.Uniform(28.0, 36.0);
+  const double Ly = shell.Uniform(20.0, 24.0), H = shell.Uniform(8.0, 12.0);
+  const double pitch = shell.Uniform(5.0, 7.0);
   if (o.chain) {
-    s.route = {{5.0, 11.0}, {Lx - 5.0, 11.0}};
+    s.route = {{5.0, 0.5 * Ly}, {Lx - 5.0, 0.5 * Ly}};
     s.route_closed = false;
   } else {
-    s.route = RoundedRectangle(5.0, 6.0, 27.0, 16.0, 2.0);
+    s.route = RoundedRectangle(5.0, 6.0, Lx - 5.0, Ly - 6.0, 2.0);
     s.route_closed = true;
   }
   const auto fLx = static_cast<float>(Lx), fLy = static_cast<float>(Ly), fH = static_cast<float>(H);
@@ -287,7 +291,7 @@ void BuildLab(Scene& s, Builder& b, const SceneOptions& o) {
   b.BoxMinMax({fLx, 0, 0}, {fLx + 0.3f, fLy, fH}, Material::kBlockWall);
   b.BoxMinMax({-0.3f, -0.3f, fH}, {fLx + 0.3f, fLy + 0.3f, fH + 0.3f}, Material::kSteel);
   // Steel columns and crane rails along the long walls (repetitive structure).
-  for (double x = 3.0; x < Lx - 1.0; x += 6.0) {
+  for (double x = 3.0; x < Lx - 1.0; x += pitch) {
     for (double y : {0.35, Ly - 0.35}) {
       b.Box({static_cast<float>(x), static_cast<float>(y), fH / 2}, {0.18f, 0.18f, fH / 2}, Material::kSteel);
     }
@@ -296,7 +300,7 @@ void BuildLab(Scene& s, Builder& b, const SceneOptions& o) {
     b.Box({fLx / 2, static_cast<float>(y), 7.5f}, {fLx / 2, 0.3f, 0.35f}, Material::kSteel);
   }
   // Roof trusses.
-  for (double x = 3.0; x < Lx - 1.0; x += 6.0) {
+  for (double x = 3.0; x < Lx - 1.0; x += pitch) {
     b.Box({static_cast<float>(x), fLy / 2, fH - 0.6f}, {0.15f, fLy / 2, 0.5f}, Material::kSteel);
   }
   // Posters and signs on the walls.
@@ -316,16 +320,16 @@ void BuildLab(Scene& s, Builder& b, const SceneOptions& o) {
   b.BeginObject(false, Vector3f(10, static_cast<float>(Ly) - 2.0f, 3));
   b.BoxMinMax({4.0f, fLy - 2.6f, 0}, {std::min(18.0f, fLx - 6), fLy - 1.2f, 6.0f}, Material::kFormwork);
   if (o.chain) {
-    for (double x = 8.0; x < Lx - 6.0; x += rng.Uniform(7.0, 11.0)) AddReactionFrame(b, x, 14.2, 17.5);
-    FillLabZone(b, {1.0, 1.0}, {Lx - 1.0, 8.5}, static_cast<int>(Lx * 2.5), true);
-    FillLabZone(b, {1.0, 13.5}, {Lx - 1.0, Ly - 3.0}, static_cast<int>(Lx * 2.0), false);
+    for (double x = 8.0; x < Lx - 6.0; x += rng.Uniform(7.0, 11.0)) AddReactionFrame(b, x, 0.5 * Ly + 3.2, 0.5 * Ly + 6.5);
+    FillLabZone(b, {1.0, 1.0}, {Lx - 1.0, 0.5 * Ly - 2.5}, static_cast<int>(Lx * 2.5), true);
+    FillLabZone(b, {1.0, 0.5 * Ly + 2.5}, {Lx - 1.0, Ly - 3.0}, static_cast<int>(Lx * 2.0), false);
   } else {
-    for (double x : {10.0, 15.5, 21.0}) AddReactionFrame(b, x + rng.Uniform(-0.5, 0.5), 9.0, 13.0);
-    FillLabZone(b, {7.5, 8.5}, {24.5, 13.5}, 80, false);
+    for (double f : {0.31, 0.48, 0.66}) AddReactionFrame(b, f * Lx + rng.Uniform(-0.5, 0.5), 9.0, Ly - 9.0);
+    FillLabZone(b, {7.5, 8.5}, {Lx - 7.5, Ly - 8.5}, 80, false);
     FillLabZone(b, {0.8, 0.8}, {Lx - 0.8, 3.6}, 200, true);
-    FillLabZone(b, {0.8, 18.4}, {Lx - 0.8, Ly - 0.8}, 150, true);
-    FillLabZone(b, {0.8, 3.6}, {2.6, 18.4}, 60, true);
-    FillLabZone(b, {29.4, 3.6}, {Lx - 0.8, 18.4}, 60, true);
+    FillLabZone(b, {0.8, Ly - 3.6}, {Lx - 0.8, Ly - 0.8}, 150, true);
+    FillLabZone(b, {0.8, 3.6}, {2.6, Ly - 3.6}, 60, true);
+    FillLabZone(b, {Lx - 2.6, 3.6}, {Lx - 0.8, Ly - 3.6}, 60, true);
   }
   // Light fittings.
   for (double x = 4.0; x < Lx - 2.0; x += 5.0) {
@@ -417,7 +421,12 @@ void BuildBridge(Scene& s, Builder& b, const SceneOptions& o) {
     s.route_closed = true;
   }
   const auto fLb = static_cast<float>(Lb);
-  const float cap_lo = 3.8f, cap_hi = 4.8f, girder_lo = 5.0f, soffit = 6.2f, deck_top = 6.45f;
+  // Deck height and girder pitch depend on the seed (a different seed is a different bridge).
+  const auto soffit = static_cast<float>(rng.Uniform(5.6, 6.8));
+  const auto gp = static_cast<float>(rng.Uniform(2.2, 2.8));  // girder pitch
+  const float girder_lo = soffit - 1.2f, cap_hi = girder_lo - 0.2f, cap_lo = cap_hi - 1.0f;
+  const float deck_top = soffit + 0.25f;
+  const float girders[5] = {-2 * gp, -gp, 0.0f, gp, 2 * gp};
   const float creek_lo = 6.2f, creek_hi = 10.0f;
   // Ground, gravel path, creek.
   b.BeginObject(false, Vector3f::Zero());
@@ -449,28 +458,29 @@ void BuildBridge(Scene& s, Builder& b, const SceneOptions& o) {
   for (int k = 1; k < n_spans; ++k) {
     const auto x = static_cast<float>(k * span);
     b.BeginObject(false, Vector3f(x, 0, cap_lo / 2));
-    for (float y : {-5.0f, 5.0f}) b.Cylinder({x, y, cap_lo / 2}, 0.55f, cap_lo / 2, Material::kFormwork);
+    for (float y : {-2 * gp, 2 * gp}) b.Cylinder({x, y, cap_lo / 2}, 0.55f, cap_lo / 2, Material::kFormwork);
     b.Box({x, 0, 0.5f * (cap_lo + cap_hi)}, {0.8f, 7.0f, 0.5f * (cap_hi - cap_lo)}, Material::kFormwork);
-    for (float y : {-5.0f, -2.5f, 0.0f, 2.5f, 5.0f}) {
+    for (float y : girders) {
       b.Box({x, y, 0.5f * (cap_hi + girder_lo)}, {0.3f, 0.3f, 0.5f * (girder_lo - cap_hi)}, Material::kSteel);
     }
     if (rng.Bernoulli(0.5)) {  // drainage pipe down one column
-      b.Cylinder({x + 0.7f, 5.0f, cap_lo / 2}, 0.08f, cap_lo / 2, Material::kSteel);
+      b.Cylinder({x + 0.7f, 2 * gp, cap_lo / 2}, 0.08f, cap_lo / 2, Material::kSteel);
     }
     if (rng.Bernoulli(0.4)) {  // pier number sign
-      b.Box({x - 0.6f, -5.0f, 2.2f}, {0.02f, 0.3f, 0.2f}, Material::kSign);
+      b.Box({x - 0.6f, -2 * gp, 2.2f}, {0.02f, 0.3f, 0.2f}, Material::kSign);
     }
   }
   // Girders (I-sections: web + bottom flange), diaphragms, deck, parapets.
   b.BeginObject(false, Vector3f(fLb / 2, 0, soffit));
-  for (float y : {-5.0f, -2.5f, 0.0f, 2.5f, 5.0f}) {
+  for (float y : girders) {
     b.BoxMinMax({0, y - 0.12f, girder_lo}, {fLb, y + 0.12f, soffit}, Material::kPrecast);
     b.BoxMinMax({0, y - 0.35f, girder_lo}, {fLb, y + 0.35f, girder_lo + 0.18f}, Material::kPrecast);
   }
   for (int k = 0; k <= 2 * n_spans; ++k) {
     const auto x = static_cast<float>(0.5 * k * span);
-    for (float y : {-3.75f, -1.25f, 1.25f, 3.75f}) {
-      b.Box({x, y, 0.5f * (girder_lo + 0.3f + soffit)}, {0.12f, 1.13f, 0.5f * (soffit - girder_lo - 0.3f)},
+    for (int g = 0; g < 4; ++g) {
+      const float y = 0.5f * (girders[g] + girders[g + 1]);
+      b.Box({x, y, 0.5f * (girder_lo + 0.3f + soffit)}, {0.12f, 0.5f * gp - 0.12f, 0.5f * (soffit - girder_lo - 0.3f)},
             Material::kConcrete);
     }
   }

@@ -1,0 +1,168 @@
+// End-to-end tests of the alignment pipeline on simulated sessions with ground truth.
+#include <gtest/gtest.h>
+
+#include <unistd.h>
+
+#include <cstdio>
+#include <filesystem>
+
+#include "align/metrics.h"
+#include "align/pipeline.h"
+#include "io/session.h"
+#include "sim/simulator.h"
+
+namespace vlma {
+namespace {
+
+namespace fs = std::filesystem;
+
+fs::path TempDir(const std::string& name) {
+  const fs::path p = fs::temp_directory_path() / ("vlma_pipeline_test_" + name + "_" + std::to_string(::getpid()));
+  fs::remove_all(p);
+  return p;
+}
+
+Session Load(const fs::path& dir) {
+  auto s = LoadSession(dir);
+  EXPECT_TRUE(s.ok()) << s.status().ToString();
+  return *s;
+}
+
+double Ate(const AlignmentResult& r, const Session& ref, const Session& tgt) {
+  auto ate = ComputeAlignedAte(r.aligned, *tgt.ground_truth, ref.trajectory, *ref.ground_truth);
+  EXPECT_TRUE(ate.ok()) << ate.status().ToString();
+  return ate.ok() ? ate->rmse : 1e9;
+}
+
+// Bridge: session 0, session 1 walked in reverse, session 2 of a different structure.
+class BridgeSessions : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    dir_ = new fs::path(TempDir("bridge"));
+    sim::SimOptions o;
+    o.scene = sim::SceneKind::kBridge;
+    o.seed = 21;
+    o.sessions = 3;
+    o.duration = 16;
+    o.routes = {sim::RouteMode::kSame, sim::RouteMode::kReverse};
+    o.foreign = true;
+    o.out = *dir_;
+    auto r = sim::Simulate(o);
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+  }
+  static void TearDownTestSuite() {
+    fs::remove_all(*dir_);
+    delete dir_;
+  }
+  static fs::path* dir_;
+};
+fs::path* BridgeSessions::dir_ = nullptr;
+
+TEST_F(BridgeSessions, ReverseRouteAlignsNonRigidlyWithinTenCentimetres) {
+  const Session ref = Load(*dir_ / "session_0"), tgt = Load(*dir_ / "session_1");
+  PipelineOptions o;
+  auto r = AlignSessions(ref, tgt, o);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  ASSERT_EQ(r->status, AlignmentResult::Status::kAligned) << r->message;
+  const double nonrigid = Ate(*r, ref, tgt);
+  o.method = Method::kVlmaRigid;
+  auto rigid = AlignSessions(ref, tgt, o);
+  ASSERT_TRUE(rigid.ok());
+  ASSERT_EQ(rigid->status, AlignmentResult::Status::kAligned);
+  const double rigid_ate = Ate(*rigid, ref, tgt);
+  std::printf("reverse route: ATE rmse vlma %.4f m, vlma-rigid %.4f m (%zu relative poses)\n", nonrigid, rigid_ate,
+              r->relative.size());
+  EXPECT_LE(nonrigid, 0.10);
+  EXPECT_LE(nonrigid, rigid_ate + 0.005);
+  // Every stage reports.
+  EXPECT_GE(r->stages.size(), 6u);
+  for (const auto& s : r->stages) EXPECT_GE(s.time_ms, 0.0) << s.name;
+}
+
+TEST_F(BridgeSessions, ForeignStructureIsNoOverlap) {
+  const Session ref = Load(*dir_ / "session_0"), tgt = Load(*dir_ / "session_2");
+  auto r = AlignSessions(ref, tgt, PipelineOptions{});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_EQ(r->status, AlignmentResult::Status::kNoOverlap) << r->message;
+  EXPECT_TRUE(r->aligned.empty());
+}
+
+TEST_F(BridgeSessions, WholeMapGicpFailsAtLargeOffsets) {
+  const Session ref = Load(*dir_ / "session_0"), tgt = Load(*dir_ / "session_1");
+  const double offset = (ref.trajectory.poses.front() * ref.ground_truth->poses.front().inverse()).inverse().translation().norm();
+  PipelineOptions o;
+  o.method = Method::kGicp;
+  auto r = AlignSessions(ref, tgt, o);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  const double ate = Ate(*r, ref, tgt);
+  std::printf("whole-map GICP: ATE rmse %.2f m (offset of the reference world %.1f m)\n", ate, offset);
+  EXPECT_GT(ate, 1.0);
+}
+
+TEST_F(BridgeSessions, VisionMethodsNeedImagesLidarOnlyWorksWithLma) {
+  const fs::path dir = TempDir("lidar_only");
+  sim::SimOptions o;
+  o.scene = sim::SceneKind::kBridge;
+  o.seed = 21;
+  o.sessions = 2;
+  o.duration = 12;
+  o.write_images = false;
+  o.out = dir;
+  ASSERT_TRUE(sim::Simulate(o).ok());
+  const Session ref = Load(dir / "session_0"), tgt = Load(dir / "session_1");
+  PipelineOptions p;
+  auto bad = AlignSessions(ref, tgt, p);
+  EXPECT_FALSE(bad.ok());
+  EXPECT_NE(bad.status().message().find("lma"), std::string::npos) << bad.status().message();
+  p.method = Method::kLma;
+  auto r = AlignSessions(ref, tgt, p);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  ASSERT_EQ(r->status, AlignmentResult::Status::kAligned) << r->message;
+  const double ate = Ate(*r, ref, tgt);
+  std::printf("lma on lidar-only sessions: ATE rmse %.4f m\n", ate);
+  EXPECT_LT(ate, 0.15);
+  fs::remove_all(dir);
+}
+
+TEST(PipelineOptionsTest, BadOptionsAreRejectedWithTheirName) {
+  PipelineOptions o;
+  o.num_threads = 0;
+  EXPECT_NE(o.Validate().message().find("num_threads"), std::string::npos);
+  o.num_threads = 2;
+  o.vpr_candidates = 0;
+  EXPECT_NE(o.Validate().message().find("vpr_candidates"), std::string::npos);
+  EXPECT_FALSE(ParseMethod("icp").ok());
+  EXPECT_EQ(*ParseMethod("vlma-rigid"), Method::kVlmaRigid);
+}
+
+/// No false alignments: a session of a different structure is refused, for many seeds
+/// and both scenes.
+TEST(PipelineForeign, NoOverlapOverTenSeeds) {
+  int refused = 0, total = 0;
+  for (int i = 0; i < 10; ++i) {
+    const fs::path dir = TempDir("foreign_" + std::to_string(i));
+    sim::SimOptions o;
+    o.scene = i % 2 == 0 ? sim::SceneKind::kBridge : sim::SceneKind::kLab;
+    o.seed = 100 + static_cast<std::uint64_t>(i);
+    o.sessions = 2;
+    o.duration = 10;
+    o.foreign = true;
+    o.width = 480;
+    o.height = 360;
+    o.focal = 300;
+    o.out = dir;
+    ASSERT_TRUE(sim::Simulate(o).ok());
+    const Session ref = Load(dir / "session_0"), tgt = Load(dir / "session_1");
+    auto r = AlignSessions(ref, tgt, PipelineOptions{});
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+    ++total;
+    refused += r->status == AlignmentResult::Status::kNoOverlap;
+    EXPECT_EQ(r->status, AlignmentResult::Status::kNoOverlap)
+        << sim::SceneKindName(o.scene) << " seed " << o.seed << ": " << r->message;
+    fs::remove_all(dir);
+  }
+  std::printf("foreign sessions refused: %d of %d\n", refused, total);
+}
+
+}  // namespace
+}  // namespace vlma
