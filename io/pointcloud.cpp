@@ -11,9 +11,15 @@
 #include <limits>
 #include <optional>
 #include <string_view>
+#include "io/text.h"
 
 namespace vlma {
 namespace {
+
+using io_internal::FormatSeconds;
+using io_internal::IsSpace;
+using io_internal::SplitWhitespace;
+using io_internal::Trim;
 
 using Bytes = std::vector<unsigned char>;
 constexpr size_t kMaxHeaderBytes = 1 << 20;  // PCD/PLY headers are a few hundred bytes
@@ -105,26 +111,6 @@ double LoadScalar(const unsigned char* p, ScalarType type, bool big_endian) {
     u |= ~std::uint64_t{0} << (8 * type.size);  // sign-extend
   }
   return type.kind == 'I' ? static_cast<double>(static_cast<std::int64_t>(u)) : static_cast<double>(u);
-}
-
-bool IsSpace(char c) { return c == ' ' || c == '\t' || c == '\r' || c == '\n' || c == '\f' || c == '\v'; }
-
-std::string_view Trim(std::string_view s) {
-  while (!s.empty() && IsSpace(s.front())) s.remove_prefix(1);
-  while (!s.empty() && IsSpace(s.back())) s.remove_suffix(1);
-  return s;
-}
-
-std::vector<std::string_view> Split(std::string_view line) {
-  std::vector<std::string_view> tokens;
-  size_t i = 0;
-  while (i < line.size()) {
-    while (i < line.size() && IsSpace(line[i])) ++i;
-    const size_t start = i;
-    while (i < line.size() && !IsSpace(line[i])) ++i;
-    if (i > start) tokens.push_back(line.substr(start, i - start));
-  }
-  return tokens;
 }
 
 std::string Quote(std::string_view s) {
@@ -348,7 +334,7 @@ Result<PcdHeader> ParsePcdHeader(const Bytes& bytes, const std::string& src) {
   std::optional<std::uint64_t> width, height, points;
   for (size_t i = 0; i < split->lines.size(); ++i) {
     const std::string at = src + ":" + std::to_string(i + 1) + ": ";
-    auto tokens = Split(split->lines[i]);
+    auto tokens = SplitWhitespace(split->lines[i]);
     if (tokens.empty() || tokens[0].front() == '#') continue;
     const std::string_view key = tokens[0];
     tokens.erase(tokens.begin());
@@ -475,7 +461,7 @@ Result<PointCloud> ReadPcdAscii(const Bytes& bytes, const PcdHeader& h, const st
     size_t end = text.find('\n', start);
     if (end == std::string_view::npos) end = text.size();
     ++line;
-    const auto tokens = Split(text.substr(start, end - start));
+    const auto tokens = SplitWhitespace(text.substr(start, end - start));
     start = end + 1;
     if (tokens.empty()) continue;
     const std::string at = src + ":" + std::to_string(line) + ": ";
@@ -652,7 +638,7 @@ Result<PlyHeader> ParsePlyHeader(const Bytes& bytes, const std::string& src) {
   bool have_format = false;
   for (size_t i = 1; i + 1 < split->lines.size(); ++i) {
     const std::string at = src + ":" + std::to_string(i + 1) + ": ";
-    const auto t = Split(split->lines[i]);
+    const auto t = SplitWhitespace(split->lines[i]);
     if (t.empty() || t[0] == "comment" || t[0] == "obj_info") continue;
     if (t[0] == "format") {
       if (t.size() < 2) return DataLoss(at + "format line without a format");

@@ -10,27 +10,23 @@
 #include <string_view>
 
 #include "io/yaml.h"
+#include "io/text.h"
 
 namespace vlma {
 namespace fs = std::filesystem;
 
 namespace {
 
+using io_internal::FormatSeconds;
+using io_internal::IsSpace;
+using io_internal::SplitWhitespace;
+using io_internal::Trim;
+
 constexpr const char* kTrajectoryFile = "trajectory.tum";
 constexpr const char* kCalibrationFile = "calibration.yaml";
 constexpr const char* kMetadataFile = "metadata.yaml";
 constexpr const char* kGroundTruthFile = "ground_truth.tum";
 constexpr size_t kMessageErrors = 3;  // errors quoted in the failing Status
-
-std::string FormatSeconds(TimeNs t) {
-  const bool negative = t < 0;
-  const std::uint64_t u = negative ? 0 - static_cast<std::uint64_t>(t) : static_cast<std::uint64_t>(t);
-  char buf[48];
-  std::snprintf(buf, sizeof(buf), "%s%llu.%09llu", negative ? "-" : "",
-                static_cast<unsigned long long>(u / 1000000000ULL),
-                static_cast<unsigned long long>(u % 1000000000ULL));
-  return buf;
-}
 
 std::string Lower(std::string s) {
   std::transform(s.begin(), s.end(), s.begin(), [](unsigned char c) { return std::tolower(c); });

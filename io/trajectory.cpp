@@ -16,9 +16,15 @@
 #include <Eigen/SVD>
 
 #include "core/se3.h"
+#include "io/text.h"
 
 namespace vlma {
 namespace {
+
+using io_internal::FormatSeconds;
+using io_internal::IsSpace;
+using io_internal::SplitWhitespace;
+using io_internal::Trim;
 
 constexpr double kQuaternionNormTolerance = 1e-3;
 constexpr double kRotationTolerance = 1e-3;  // KITTI files carry ~7 significant digits
@@ -70,29 +76,9 @@ void ForEachLine(const std::string& text, Fn&& fn) {
   }
 }
 
-bool IsSpace(char c) { return c == ' ' || c == '\t' || c == '\r' || c == '\f' || c == '\v'; }
-
-std::string_view Trim(std::string_view s) {
-  while (!s.empty() && IsSpace(s.front())) s.remove_prefix(1);
-  while (!s.empty() && IsSpace(s.back())) s.remove_suffix(1);
-  return s;
-}
-
 bool IsBlankOrComment(std::string_view line) {
   line = Trim(line);
   return line.empty() || line.front() == '#';
-}
-
-std::vector<std::string_view> SplitWhitespace(std::string_view line) {
-  std::vector<std::string_view> tokens;
-  size_t i = 0;
-  while (i < line.size()) {
-    while (i < line.size() && IsSpace(line[i])) ++i;
-    const size_t start = i;
-    while (i < line.size() && !IsSpace(line[i])) ++i;
-    if (i > start) tokens.push_back(line.substr(start, i - start));
-  }
-  return tokens;
 }
 
 std::vector<std::string_view> SplitCommas(std::string_view line) {
@@ -179,16 +165,6 @@ std::variant<std::int64_t, std::string> ParseDecimalScaled(std::string_view s, i
   return static_cast<std::int64_t>(value);
 }
 
-std::string FormatStamp(TimeNs t) {
-  const bool negative = t < 0;
-  const std::uint64_t u = negative ? 0 - static_cast<std::uint64_t>(t) : static_cast<std::uint64_t>(t);
-  char buf[48];
-  std::snprintf(buf, sizeof(buf), "%s%llu.%09llu", negative ? "-" : "",
-                static_cast<unsigned long long>(u / 1000000000ULL),
-                static_cast<unsigned long long>(u % 1000000000ULL));
-  return buf;
-}
-
 /// Shortest text that reads back as exactly `v`.
 void AppendNumber(std::string& out, double v) {
   char buf[32];
@@ -269,11 +245,11 @@ class TrajectoryBuilder {
       issues_->push_back(
           sample.stamp == trajectory_.stamps.back()
               ? TrajectoryIssue{line, "timestamp",
-                                "duplicate timestamp " + FormatStamp(sample.stamp) +
+                                "duplicate timestamp " + FormatSeconds(sample.stamp) +
                                     " (also at line " + other + ")"}
               : TrajectoryIssue{line, "timestamp",
-                                "timestamp " + FormatStamp(sample.stamp) + " is not after " +
-                                    FormatStamp(trajectory_.stamps.back()) + " at line " + other +
+                                "timestamp " + FormatSeconds(sample.stamp) + " is not after " +
+                                    FormatSeconds(trajectory_.stamps.back()) + " at line " + other +
                                     " (timestamps must increase)"});
       return;
     }
@@ -356,10 +332,10 @@ Eigen::Quaterniond CanonicalQuaternion(const Pose& T) {
 // ---------------------------------------------------------------- Trajectory
 
 Result<Pose> Trajectory::At(TimeNs t) const {
-  if (empty()) return FailedPrecondition("pose at t = " + FormatStamp(t) + " s requested from an empty trajectory");
+  if (empty()) return FailedPrecondition("pose at t = " + FormatSeconds(t) + " s requested from an empty trajectory");
   if (t < begin_time() || t > end_time()) {
-    return OutOfRange("t = " + FormatStamp(t) + " s is outside the trajectory span [" +
-                      FormatStamp(begin_time()) + ", " + FormatStamp(end_time()) + "] s");
+    return OutOfRange("t = " + FormatSeconds(t) + " s is outside the trajectory span [" +
+                      FormatSeconds(begin_time()) + ", " + FormatSeconds(end_time()) + "] s");
   }
   const auto it = std::lower_bound(stamps.begin(), stamps.end(), t);
   const size_t i = static_cast<size_t>(it - stamps.begin());
@@ -396,13 +372,13 @@ Status Trajectory::Validate() const {
   for (size_t i = 1; i < stamps.size(); ++i) {
     if (stamps[i] <= stamps[i - 1]) {
       return InvalidArgument("trajectory stamps must increase: stamp " + std::to_string(i) + " (" +
-                             FormatStamp(stamps[i]) + ") is not after stamp " + std::to_string(i - 1) +
-                             " (" + FormatStamp(stamps[i - 1]) + ")");
+                             FormatSeconds(stamps[i]) + ") is not after stamp " + std::to_string(i - 1) +
+                             " (" + FormatSeconds(stamps[i - 1]) + ")");
     }
   }
   for (size_t i = 0; i < poses.size(); ++i) {
     if (!IsValidPose(poses[i])) {
-      return InvalidArgument("trajectory pose " + std::to_string(i) + " (t = " + FormatStamp(stamps[i]) +
+      return InvalidArgument("trajectory pose " + std::to_string(i) + " (t = " + FormatSeconds(stamps[i]) +
                              ") is not a finite rigid transform");
     }
   }
@@ -440,7 +416,7 @@ Status WriteTum(const std::filesystem::path& path, const Trajectory& trajectory)
   for (size_t i = 0; i < trajectory.size(); ++i) {
     const Pose& T = trajectory.poses[i];
     const Eigen::Quaterniond q = CanonicalQuaternion(T);
-    out += FormatStamp(trajectory.stamps[i]);
+    out += FormatSeconds(trajectory.stamps[i]);
     for (double v : {T.translation().x(), T.translation().y(), T.translation().z(), q.x(), q.y(), q.z(), q.w()}) {
       out += ' ';
       AppendNumber(out, v);
