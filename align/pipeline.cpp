@@ -459,14 +459,16 @@ Result<AlignmentResult> AlignSessions(const Session& ref, const Session& tgt, co
   auto t0 = Clock::now();
   const bool lpr = (o.method == Method::kVlma || o.method == Method::kVlmaRigid) && o.scancontext_filter;
   size_t lpr_in = 0, lpr_out = 0;
-  // One candidate per registration_stride_s of target time (the most inliers, then the best
-  // score): the relative trajectory is smooth at that scale, registrations are not cheap.
-  std::map<TimeNs, size_t> per_slot;
+  // Per registration_stride_s of target time, one visual candidate (the most inliers, then
+  // the best score) and one lidar-retrieved candidate: the relative trajectory is smooth at
+  // that scale and registrations are not cheap. The two kinds do not displace each other (a
+  // verified view across the route must not hide a lidar match at the same time).
+  std::map<std::pair<TimeNs, bool>, size_t> per_slot;
   const TimeNs stride = std::max<TimeNs>(1, FromSeconds(o.registration_stride_s));
   for (size_t i = 0; i < res.candidates.size(); ++i) {
     const auto& c = res.candidates[i];
     if (!(c.verified || c.lidar_retrieved)) continue;
-    const TimeNs slot = (c.target_time - tgt.trajectory.begin_time()) / stride;
+    const std::pair<TimeNs, bool> slot{(c.target_time - tgt.trajectory.begin_time()) / stride, c.lidar_retrieved};
     auto it = per_slot.find(slot);
     auto better = [&](const MatchCandidate& x, const MatchCandidate& y) {
       // Visually verified first (inliers), then the score.
