@@ -178,9 +178,30 @@ TEST(Pcd, WriterHeaderIsStandard) {
             std::string::npos);
 }
 
+/// A hand-written ASCII PCD: mixed field types, one NaN point.
+constexpr const char* kAsciiPcd = R"(# .PCD v0.7 - Point Cloud Data file format
+VERSION 0.7
+FIELDS x y z rgb intensity ring
+SIZE 4 4 4 4 2 1
+TYPE F F F F U U
+COUNT 1 1 1 1 1 1
+WIDTH 5
+HEIGHT 1
+VIEWPOINT 0 0 0 1 0 0 0
+POINTS 5
+DATA ascii
+1.5 -0.25 0.125 4.2108e+06 120 0
+2.75 0.5 -1 4.2108e+06 255 1
+nan nan nan 0 0 2
+-3.5 10.25 0.5 4.2108e+06 7 3
+100 -200 3.25e-1 4.2108e+06 65535 63
+)";
+
 TEST(Pcd, ReadsAsciiWithMixedFieldsAndDropsNaN) {
+  test::TempDir dir;
+  test::WriteFile(dir / "cloud_ascii.pcd", kAsciiPcd);
   CloudReadInfo info;
-  auto c = ReadPcd(DataDir() / "cloud_ascii.pcd", &info);
+  auto c = ReadPcd(dir / "cloud_ascii.pcd", &info);
   ASSERT_TRUE(c.ok()) << c.status().ToString();
   ASSERT_EQ(c->size(), 4u);
   EXPECT_EQ(info.dropped_non_finite, 1u);
@@ -373,8 +394,35 @@ TEST(Ply, WritesColours) {
   EXPECT_EQ(WritePly(dir / "c.ply", cloud, PlyEncoding::kAscii, &too_few).code(), StatusCode::kInvalidArgument);
 }
 
+/// A hand-written ASCII PLY mesh: vertices with intensity, then faces.
+constexpr const char* kAsciiPly = R"(ply
+format ascii 1.0
+comment a tetrahedron: vertices with colour and intensity, then faces (list property)
+element vertex 4
+property float x
+property float y
+property float z
+property uchar red
+property uchar green
+property uchar blue
+property float intensity
+element face 4
+property list uchar int vertex_indices
+end_header
+0 0 0 255 0 0 0.5
+1 0 0 0 255 0 1.5
+0 1 0 0 0 255 2.5
+0 0 1 255 255 255 3.5
+3 0 1 2
+3 0 1 3
+3 0 2 3
+3 1 2 3
+)";
+
 TEST(Ply, ReadsAsciiMeshSkippingFaces) {
-  auto c = ReadPly(DataDir() / "mesh_ascii.ply");
+  test::TempDir dir;
+  test::WriteFile(dir / "mesh_ascii.ply", kAsciiPly);
+  auto c = ReadPly(dir / "mesh_ascii.ply");
   ASSERT_TRUE(c.ok()) << c.status().ToString();
   ASSERT_EQ(c->size(), 4u);
   EXPECT_EQ(c->points[3], Eigen::Vector3f(0, 0, 1));
