@@ -581,7 +581,6 @@ Result<AlignmentResult> AlignSessions(const Session& ref, const Session& tgt, co
     else if (c.registered) c.verdict = "fitness";
     else if (c.lpr_run && !c.lpr_pass) c.verdict = "scancontext";
     else if (c.verify_run && !c.verified) c.verdict = "verify";
-    else if (lpr && c.lpr_run) c.verdict = "register";
     else c.verdict = "register";
   }
 
