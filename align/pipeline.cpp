@@ -4,6 +4,7 @@
 #include <atomic>
 #include <chrono>
 #include <cmath>
+#include <list>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -57,7 +58,8 @@ std::vector<ImageFeatures> ExtractAll(const Session& s, const std::vector<size_t
 
 /// Middle-frame aggregates (eq. 4.4) by (middle scan, radius, voxel), with their GICP
 /// preprocessing (KD-tree + covariances), shared by every candidate that needs them.
-/// Thread-safe; a key computed twice concurrently is harmless (same result).
+/// Thread-safe; a key computed twice concurrently is harmless (same result). Keeps at most
+/// kCapacity aggregates (least recently used dropped first).
 class AggregateStore {
  public:
   /// One aggregate and, computed on first use, its GICP preprocessing at two resolutions.
@@ -105,7 +107,10 @@ class AggregateStore {
     {
       std::lock_guard<std::mutex> lock(mutex_);
       auto it = items_.find(key);
-      if (it != items_.end()) return it->second;
+      if (it != items_.end()) {
+        lru_.splice(lru_.begin(), lru_, it->second.lru);
+        return it->second.item;
+      }
     }
     AggregateOptions o = base_;
     o.radius = radius;
@@ -113,14 +118,30 @@ class AggregateStore {
     auto item = std::make_shared<Item>();
     if (agg.ok()) item->aggregate = std::move(agg).value();
     std::lock_guard<std::mutex> lock(mutex_);
-    return items_.emplace(key, item).first->second;
+    auto it = items_.find(key);
+    if (it != items_.end()) return it->second.item;  // computed meanwhile by another thread
+    lru_.push_front(key);
+    items_.emplace(key, Slot{item, lru_.begin()});
+    // Bounded memory: drop the least recently used (holders keep theirs alive).
+    while (items_.size() > kCapacity) {
+      items_.erase(lru_.back());
+      lru_.pop_back();
+    }
+    return item;
   }
 
  private:
+  using Key = std::pair<size_t, int>;
+  struct Slot {
+    std::shared_ptr<const Item> item;
+    std::list<Key>::iterator lru;
+  };
+  static constexpr size_t kCapacity = 192;  ///< aggregates kept (~10-20 MB each with GICP data)
   ScanCache& cache_;
   AggregateOptions base_;
   std::mutex mutex_;
-  std::map<std::pair<size_t, int>, std::shared_ptr<const Item>> items_;
+  std::list<Key> lru_;  ///< front = most recently used
+  std::map<Key, Slot> items_;
 };
 
 struct Registered {
