@@ -9,6 +9,8 @@ PACKAGES=(
   libeigen3-dev libopencv-dev libpcl-dev libceres-dev libsqlite3-dev
   libgtest-dev libgmock-dev
   libgrpc++-dev libgrpc-dev libprotobuf-dev protobuf-compiler protobuf-compiler-grpc
+  golang-github-gogo-googleapis-dev  # only for google/api/{annotations,http}.proto
+  libcpp-httplib-dev                 # REST/HTTP server of vlma-server (server/)
   zlib1g-dev curl python3
 )
 

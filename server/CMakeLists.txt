@@ -1,0 +1,18 @@
+# vlma_transport: the gRPC server set-up, the generic REST gateway over the HTTP server
+# (cpp-httplib), /healthz, /metrics and the metrics registry. The service logic (engine,
+# storage) lives in other targets and is handed in as a grpc::Service.
+find_package(gRPC CONFIG REQUIRED)
+find_package(PkgConfig REQUIRED)
+# Debian's cpp-httplib is a compiled library: its Cflags (OpenSSL/zlib/brotli defines)
+# change class layouts, so always take them from pkg-config. GLOBAL: tests use it too.
+pkg_check_modules(CPPHTTPLIB REQUIRED IMPORTED_TARGET GLOBAL cpp-httplib)
+
+add_library(vlma_transport
+  metrics.cpp
+  status_map.cpp
+  rest_gateway.cpp
+  transport.cpp)
+target_include_directories(vlma_transport PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(vlma_transport
+  PUBLIC vlma_core vlma_proto gRPC::grpc++
+  PRIVATE gRPC::grpc++_reflection PkgConfig::CPPHTTPLIB)
