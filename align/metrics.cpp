@@ -384,6 +384,7 @@ Result<AlignedAteStats> ComputeAlignedAte(const Trajectory& aligned_target,
     }
     const Pose truth = ref.corrections[j] * T_asset_target;
     errors.push_back((aligned_target.poses[i].translation() - truth.translation()).norm());
+    out.error_stamps.push_back(aligned_target.stamps[i]);
   }
   if (errors.empty()) {
     return InvalidArgument("aligned ATE: no aligned target pose evaluated (" +
@@ -392,6 +393,7 @@ Result<AlignedAteStats> ComputeAlignedAte(const Trajectory& aligned_target,
                            std::to_string(out.skipped_unpaired) +
                            " without target truth within tolerance)");
   }
+  out.errors = errors;
   static_cast<ApeStats&>(out) = ErrorStats(errors, "reference_local");
   out.reference_pairs = ref.corrections.size();
   return out;

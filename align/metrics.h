@@ -132,6 +132,8 @@ struct AlignedAteStats : ApeStats {
   size_t skipped_far = 0;       ///< target poses farther than max_distance from the reference path
   size_t skipped_unpaired = 0;  ///< aligned target poses with no target truth within tolerance
   size_t reference_pairs = 0;   ///< reference estimate samples paired with reference truth
+  std::vector<TimeNs> error_stamps;  ///< target stamp of each evaluated pose
+  std::vector<double> errors;        ///< its position error, m (same order)
 };
 
 /// ATE of an aligned target trajectory in the reference session's world frame, measured

@@ -24,37 +24,12 @@ double MsSince(Clock::time_point t0) {
   return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
 }
 
+bool IsCancelled(const PipelineOptions& o) { return o.cancel && o.cancel->load(); }
+
 bool UsesImages(Method m) { return m == Method::kVlma || m == Method::kVlmaRigid || m == Method::kVma; }
 
-struct ImageFeatures {
-  size_t image = 0;
-  TimeNs stamp = 0;
-  Features features;
-  BowVector bow;
-};
-
-/// ORB on the given images of a session, in parallel; images that fail to load are skipped.
-std::vector<ImageFeatures> ExtractAll(const Session& s, const std::vector<size_t>& images,
-                                      const OrbOptions& orb, int threads) {
-  std::vector<ImageFeatures> out(images.size());
-  std::vector<char> ok(images.size(), 0);
-#pragma omp parallel for schedule(dynamic) num_threads(threads)
-  for (size_t i = 0; i < images.size(); ++i) {
-    auto img = s.LoadImage(images[i], true);
-    if (!img.ok()) continue;
-    auto f = ExtractOrb(*img, orb);
-    if (!f.ok()) continue;
-    out[i].image = images[i];
-    out[i].stamp = s.images[images[i]].stamp;
-    out[i].features = std::move(f).value();
-    ok[i] = 1;
-  }
-  std::vector<ImageFeatures> kept;
-  for (size_t i = 0; i < out.size(); ++i) {
-    if (ok[i]) kept.push_back(std::move(out[i]));
-  }
-  return kept;
-}
+/// Voxel of the coarse registration clouds, m.
+constexpr double kCoarseVoxel = 0.3;
 
 /// Middle-frame aggregates (eq. 4.4) by (middle scan, radius, voxel), with their GICP
 /// preprocessing (KD-tree + covariances), shared by every candidate that needs them.
@@ -62,35 +37,40 @@ std::vector<ImageFeatures> ExtractAll(const Session& s, const std::vector<size_t
 /// kCapacity aggregates (least recently used dropped first).
 class AggregateStore {
  public:
-  /// One aggregate and, computed on first use, its GICP preprocessing at two resolutions.
+  /// One aggregate and, computed on first use (each independently), its GICP preprocessing
+  /// at two resolutions: the reference side needs the fine one (registration target, fitness
+  /// check), the target side only the coarse one (registration source).
   class Item {
    public:
     Aggregate aggregate;  ///< cloud in the middle scan's lidar frame
-    /// Fine (the aggregate's voxel) / coarse (0.4 m) GICP clouds; null if too small.
+    /// Fine (the aggregate's voxel) GICP cloud; null if too small.
     const GicpCloud* Fine() const {
-      std::call_once(once_, [this] { Prepare(); });
+      std::call_once(fine_once_, [this] { fine_ = Prepare(aggregate.cloud, 100); });
       return fine_.get();
     }
+    /// Coarse (kCoarseVoxel) GICP cloud; null if too small.
     const GicpCloud* Coarse() const {
-      std::call_once(once_, [this] { Prepare(); });
+      std::call_once(coarse_once_, [this] {
+        if (aggregate.cloud.size() < 100) return;
+        if (auto down = VoxelDownsample(aggregate.cloud, kCoarseVoxel); down.ok()) coarse_ = Prepare(*down, 50);
+      });
       return coarse_.get();
     }
 
    private:
-    void Prepare() const {
+    static std::unique_ptr<GicpCloud> Prepare(const PointCloud& cloud, size_t min_points) {
+      if (cloud.size() < min_points) return nullptr;
       GicpOptions g;
       g.num_threads = 1;
-      if (aggregate.cloud.size() < 100) return;
-      if (auto c = GicpCloud::Create(aggregate.cloud, g); c.ok()) fine_ = std::make_unique<GicpCloud>(std::move(c).value());
-      auto down = VoxelDownsample(aggregate.cloud, 0.4);
-      if (!down.ok() || down->size() < 50) return;
-      if (auto c = GicpCloud::Create(*down, g); c.ok()) coarse_ = std::make_unique<GicpCloud>(std::move(c).value());
+      auto c = GicpCloud::Create(cloud, g);
+      return c.ok() ? std::make_unique<GicpCloud>(std::move(c).value()) : nullptr;
     }
-    mutable std::once_flag once_;
+    mutable std::once_flag fine_once_, coarse_once_;
     mutable std::unique_ptr<GicpCloud> fine_, coarse_;
   };
 
-  AggregateStore(ScanCache& cache, const AggregateOptions& base) : cache_(cache), base_(base) {}
+  AggregateStore(ScanCache& cache, const AggregateOptions& base, size_t capacity)
+      : cache_(cache), base_(base), capacity_(std::max<size_t>(1, capacity)) {}
 
   /// Index of the scan nearest to t (sessions keep scans sorted by stamp).
   size_t NearestScan(TimeNs t) const {
@@ -123,7 +103,7 @@ class AggregateStore {
     lru_.push_front(key);
     items_.emplace(key, Slot{item, lru_.begin()});
     // Bounded memory: drop the least recently used (holders keep theirs alive).
-    while (items_.size() > kCapacity) {
+    while (items_.size() > capacity_) {
       items_.erase(lru_.back());
       lru_.pop_back();
     }
@@ -136,13 +116,22 @@ class AggregateStore {
     std::shared_ptr<const Item> item;
     std::list<Key>::iterator lru;
   };
-  static constexpr size_t kCapacity = 192;  ///< aggregates kept (~10-20 MB each with GICP data)
   ScanCache& cache_;
   AggregateOptions base_;
+  size_t capacity_;  ///< aggregates kept (a few MB each with GICP data)
   std::mutex mutex_;
   std::list<Key> lru_;  ///< front = most recently used
   std::map<Key, Slot> items_;
 };
+
+/// Every stride-th point of a cloud (the fitness statistics do not need every point).
+PointCloud Strided(const PointCloud& cloud, int stride) {
+  if (stride <= 1) return cloud;
+  PointCloud out;
+  out.points.reserve(cloud.size() / static_cast<size_t>(stride) + 1);
+  for (size_t i = 0; i < cloud.size(); i += static_cast<size_t>(stride)) out.points.push_back(cloud.points[i]);
+  return out;
+}
 
 struct Registered {
   bool ok = false;
@@ -162,7 +151,7 @@ Registered Register(AggregateStore& ref_store, AggregateStore& tgt_store, TimeNs
   const int R = o.aggregate.radius;
   auto ref = ref_store.Get(i, R);
   auto tgt = tgt_store.Get(j, R);
-  if (!ref->Fine() || !tgt->Fine()) return r;
+  if (!ref->Fine()) return r;
   GicpOptions g = o.gicp;
   g.num_threads = 1;
   Pose T_li_lj = T_Lref_Ltarget_guess;
@@ -173,7 +162,9 @@ Registered Register(AggregateStore& ref_store, AggregateStore& tgt_store, TimeNs
     auto c = AlignGicp(*ref->Coarse(), *tgt->Coarse(), T_li_lj, gc);
     if (c.ok()) T_li_lj = c->T_target_source;
   }
-  auto fine = AlignGicp(*ref->Fine(), *tgt->Fine(), T_li_lj, g);
+  const GicpCloud* source = o.coarse_registration_source && tgt->Coarse() ? tgt->Coarse() : tgt->Fine();
+  if (!source) return r;
+  auto fine = AlignGicp(*ref->Fine(), *source, T_li_lj, g);
   if (!fine.ok()) return r;
   T_li_lj = fine->T_target_source;
   r.T_ref_target = ref->aggregate.T_world_middle * T_li_lj * tgt->aggregate.T_world_middle.inverse();
@@ -182,7 +173,8 @@ Registered Register(AggregateStore& ref_store, AggregateStore& tgt_store, TimeNs
   auto ref_big = o.fitness_radius == R ? ref : ref_store.Get(i, o.fitness_radius);
   auto tgt_big = o.fitness_radius == R ? tgt : tgt_store.Get(j, o.fitness_radius);
   if (!ref_big->Fine()) return r;
-  auto fit = EvaluateFitness(ref_big->Fine()->tree(), tgt_big->aggregate.cloud, T_li_lj, o.fitness_max_distance, 1);
+  auto fit = EvaluateFitness(ref_big->Fine()->tree(), Strided(tgt_big->aggregate.cloud, o.fitness_stride), T_li_lj,
+                             o.fitness_max_distance, 1);
   if (!fit.ok()) return r;
   r.fitness_mean = fit->mean_distance;
   r.fitness_inlier_ratio = fit->inlier_ratio;
@@ -257,6 +249,9 @@ Status PipelineOptions::Validate() const {
     return InvalidArgument("fitness_max_distance and fitness_max_mean must be > 0 m");
   }
   if (fitness_radius < 1 || fitness_radius > 500) return InvalidArgument("fitness_radius must be in [1, 500] scans");
+  if (fitness_stride < 1 || fitness_stride > 1000) return InvalidArgument("fitness_stride must be in [1, 1000]");
+  if (aggregate_capacity < 1) return InvalidArgument("aggregate_capacity must be >= 1");
+  if (!(scan_voxel >= 0 && scan_voxel <= 1)) return InvalidArgument("scan_voxel must be in [0, 1] m");
   if (min_relative_poses < 1) return InvalidArgument("min_relative_poses must be >= 1");
   if (!(lma_stride_s > 0)) return InvalidArgument("lma_stride_s must be > 0");
   if (!(registration_stride_s >= 0)) return InvalidArgument("registration_stride_s must be >= 0 s");
@@ -274,50 +269,166 @@ Trajectory ApplyAlignment(const SE3Spline& spline, const Trajectory& target) {
 
 namespace {
 
-/// Visual candidates (vlma, vma): vocabulary + database on the reference keyframes, one
-/// query per rate-limited target image, then geometric verification.
-Status VisualCandidates(const Session& ref, const Session& tgt, const PipelineOptions& o,
-                        AlignmentResult& res, const PipelineProgress& progress) {
-  auto t0 = Clock::now();
-  const std::vector<size_t> ref_kf = SelectKeyframes(ref, o.keyframes);
-  const std::vector<size_t> tgt_img = SelectImagesByRate(tgt, o.keyframes.max_image_rate_hz);
-  res.reference_keyframes = ref_kf.size();
-  res.target_queries = tgt_img.size();
-  res.stages.push_back({"keyframes", ref.images.size() + tgt.images.size(), ref_kf.size() + tgt_img.size(), MsSince(t0)});
-  Report(progress, "features", 0.05);
-
-  t0 = Clock::now();
-  std::vector<ImageFeatures> ref_f = ExtractAll(ref, ref_kf, o.orb, o.num_threads);
-  std::vector<ImageFeatures> tgt_f = ExtractAll(tgt, tgt_img, o.orb, o.num_threads);
-  std::vector<std::vector<Descriptor>> training;
-  for (const auto& f : ref_f) training.push_back(f.features.descriptors);
-  auto vocab = Vocabulary::Train(training, o.vocabulary);
-  if (!vocab.ok()) return vocab.status().WithContext("training the vocabulary on the reference keyframes");
-  res.vocabulary_words = vocab->num_words();
-  ImageDatabase db(vocab->num_words());
-  for (size_t i = 0; i < ref_f.size(); ++i) {
-    ref_f[i].bow = vocab->Transform(ref_f[i].features.descriptors);
-    VLMA_RETURN_IF_ERROR(db.Add(i, ref_f[i].bow));
+/// A session's scans and aggregates for the duration of one call.
+struct SessionContext {
+  SessionContext(const Session& s, const PipelineOptions& o)
+      : cache(s, CacheOptions(o)), store(cache, o.aggregate, o.aggregate_capacity) {}
+  static ScanCacheOptions CacheOptions(const PipelineOptions& o) {
+    ScanCacheOptions c;
+    c.capacity = static_cast<size_t>(4 * o.fitness_radius + 64);
+    c.crop = o.aggregate.crop;
+    c.scan_voxel = o.scan_voxel;
+    return c;
   }
-  for (auto& f : tgt_f) f.bow = vocab->Transform(f.features.descriptors);
-  res.stages.push_back({"features", ref_kf.size() + tgt_img.size(), ref_f.size() + tgt_f.size(), MsSince(t0)});
-  Report(progress, "vpr", 0.25);
+  ScanCache cache;
+  AggregateStore store;
+};
 
-  t0 = Clock::now();
-  std::vector<std::pair<size_t, size_t>> pairs;  // (target feature index, reference feature index)
-  for (size_t q = 0; q < tgt_f.size(); ++q) {
-    for (const auto& r : db.Query(tgt_f[q].bow, o.vpr_candidates)) {
-      if (r.score < o.vpr_min_score) continue;
-      MatchCandidate c;
-      c.target_time = tgt_f[q].stamp;
-      c.reference_time = ref_f[r.id].stamp;
-      c.bow_score = r.score;
-      res.candidates.push_back(c);
-      pairs.emplace_back(q, static_cast<size_t>(r.id));
+/// Maps [0, 1] of a sub-task onto [lo, hi] of the caller's progress.
+struct ProgressSpan {
+  const PipelineProgress& progress;
+  double lo = 0, hi = 1;
+  void operator()(const std::string& stage, double f) const { Report(progress, stage, lo + (hi - lo) * f); }
+};
+
+/// Drops the entries whose ok flag is 0, keeping the order.
+template <class T>
+void KeepOk(std::vector<T>& v, const std::vector<char>& ok) {
+  size_t k = 0;
+  for (size_t i = 0; i < v.size(); ++i) {
+    if (!ok[i]) continue;
+    if (k != i) v[k] = std::move(v[i]);  // never self-move (it empties the vectors)
+    ++k;
+  }
+  v.resize(k);
+}
+
+/// Index entries from a (session index -> flagged entry) map, stamped from `files`.
+template <class Entry>
+std::vector<Entry> Entries(std::map<size_t, Entry>& m, const std::vector<StampedFile>& files, size_t Entry::*index) {
+  std::vector<Entry> out;
+  out.reserve(m.size());
+  for (auto& [i, e] : m) {
+    e.*index = i;
+    e.stamp = files[i].stamp;
+    out.push_back(std::move(e));
+  }
+  return out;
+}
+
+/// ORB features of the index's images, in parallel; images that fail to load are dropped.
+void ExtractFeatures(const Session& s, const PipelineOptions& o, std::vector<IndexedImage>& images) {
+  std::vector<char> ok(images.size(), 0);
+#pragma omp parallel for schedule(dynamic) num_threads(o.num_threads)
+  for (size_t i = 0; i < images.size(); ++i) {
+    auto img = s.LoadImage(images[i].image, true);
+    if (!img.ok()) continue;
+    auto f = ExtractOrb(*img, o.orb);
+    if (!f.ok()) continue;
+    images[i].features = std::move(f).value();
+    ok[i] = 1;
+  }
+  KeepOk(images, ok);
+}
+
+/// ScanContext of the aggregates around the index's scans; empty aggregates are dropped.
+void DescribeScans(SessionContext& ctx, const PipelineOptions& o, std::vector<IndexedScan>& scans) {
+  std::vector<char> ok(scans.size(), 0);
+#pragma omp parallel for schedule(dynamic) num_threads(o.num_threads)
+  for (size_t i = 0; i < scans.size(); ++i) {
+    auto a = ctx.store.Get(scans[i].scan, o.aggregate.radius);
+    if (a->aggregate.cloud.empty()) continue;
+    auto sc = MakeScanContext(a->aggregate.cloud, o.scancontext);
+    if (!sc.ok()) continue;
+    scans[i].descriptor = std::move(sc).value();
+    ok[i] = 1;
+  }
+  KeepOk(scans, ok);
+}
+
+Result<SessionIndex> IndexWith(const Session& s, SessionContext& ctx, const PipelineOptions& o, const IndexOptions& what,
+                               const PipelineProgress& progress) {
+  VLMA_RETURN_IF_ERROR(o.Validate());
+  if (s.trajectory.empty()) return InvalidArgument("cannot index a session with an empty trajectory");
+  SessionIndex index;
+  if (what.images && !s.images.empty()) {
+    const auto t0 = Clock::now();
+    std::map<size_t, IndexedImage> m;
+    if (what.reference) {
+      for (size_t i : SelectKeyframes(s, o.keyframes)) m[i].reference = true;
+    }
+    if (what.query) {
+      for (size_t i : SelectImagesByRate(s, o.keyframes.max_image_rate_hz)) m[i].query = true;
+    }
+    index.images = Entries(m, s.images, &IndexedImage::image);
+    const size_t selected = index.images.size();
+    ExtractFeatures(s, o, index.images);
+    index.stages.push_back({"features", selected, index.images.size(), MsSince(t0)});
+  }
+  Report(progress, "scancontext", 0.5);
+  if (what.scans && !s.scans.empty()) {
+    const auto t0 = Clock::now();
+    std::map<size_t, IndexedScan> m;
+    if (what.reference) {
+      for (size_t i : SelectScanKeyframes(s, o.keyframes)) m[i].reference = true;
+    }
+    if (what.query) {
+      for (TimeNs t = s.trajectory.begin_time(); t <= s.trajectory.end_time(); t += FromSeconds(o.lma_stride_s)) {
+        m[ctx.store.NearestScan(t)].query = true;
+      }
+    }
+    index.scans = Entries(m, s.scans, &IndexedScan::scan);
+    const size_t selected = index.scans.size();
+    DescribeScans(ctx, o, index.scans);
+    index.stages.push_back({"scancontext", selected, index.scans.size(), MsSince(t0)});
+  }
+  Report(progress, "indexed", 1.0);
+  return index;
+}
+
+/// Visual candidates (vlma, vma): one inverted-index query per target query image over the
+/// reference images of every reference, then geometric verification.
+Status VisualCandidates(std::span<const ReferenceSession> refs, const Session& tgt, const SessionIndex& tgt_index,
+                        const PipelineOptions& o, AlignmentResult& res) {
+  auto t0 = Clock::now();
+  size_t words = 0;
+  for (const auto& r : refs) {
+    for (const auto& im : r.index->images) {
+      for (const auto& [w, v] : im.bow) words = std::max<size_t>(words, static_cast<size_t>(w) + 1);
     }
   }
-  res.stages.push_back({"vpr", tgt_f.size(), res.candidates.size(), MsSince(t0)});
-  Report(progress, "verify", 0.35);
+  ImageDatabase db(words);
+  size_t entries = 0;
+  for (size_t r = 0; r < refs.size(); ++r) {
+    const auto& images = refs[r].index->images;
+    for (size_t k = 0; k < images.size(); ++k) {
+      if (!images[k].reference) continue;
+      VLMA_RETURN_IF_ERROR(db.Add(PackEntryId(static_cast<std::uint32_t>(r), static_cast<std::uint32_t>(k)), images[k].bow));
+      ++entries;
+    }
+  }
+  res.reference_keyframes = entries;
+  std::vector<size_t> queries;
+  for (size_t q = 0; q < tgt_index.images.size(); ++q) {
+    if (tgt_index.images[q].query) queries.push_back(q);
+  }
+  res.target_queries = queries.size();
+  std::vector<std::pair<size_t, EntryId>> pairs;  // (target image entry, reference entry)
+  for (size_t q : queries) {
+    for (const auto& hit : db.Query(tgt_index.images[q].bow, o.vpr_candidates)) {
+      if (hit.score < o.vpr_min_score) continue;
+      const auto& ref_image = refs[EntrySession(hit.id)].index->images[EntryKeyframe(hit.id)];
+      MatchCandidate c;
+      c.reference = EntrySession(hit.id);
+      c.reference_id = refs[c.reference].id;
+      c.target_time = tgt_index.images[q].stamp;
+      c.reference_time = ref_image.stamp;
+      c.bow_score = hit.score;
+      res.candidates.push_back(c);
+      pairs.emplace_back(q, hit.id);
+    }
+  }
+  res.stages.push_back({"vpr", queries.size(), res.candidates.size(), MsSince(t0)});
 
   t0 = Clock::now();
   size_t passed = 0;
@@ -325,7 +436,9 @@ Status VisualCandidates(const Session& ref, const Session& tgt, const PipelineOp
 #pragma omp parallel for schedule(dynamic) num_threads(o.num_threads) reduction(+ : passed)
     for (size_t i = 0; i < pairs.size(); ++i) {
       MatchCandidate& c = res.candidates[i];
-      auto v = VerifyPair(ref_f[pairs[i].second].features, ref.calibration->camera, tgt_f[pairs[i].first].features,
+      const ReferenceSession& ref = refs[c.reference];
+      const auto& ref_image = ref.index->images[EntryKeyframe(pairs[i].second)];
+      auto v = VerifyPair(ref_image.features, ref.session->calibration->camera, tgt_index.images[pairs[i].first].features,
                           tgt.calibration->camera, o.verify);
       c.verify_run = true;
       if (!v.ok()) continue;
@@ -335,7 +448,7 @@ Status VisualCandidates(const Session& ref, const Session& tgt, const PipelineOp
       c.verified = v->verified;
       if (c.verified) {
         // T_a_b with a = reference camera, b = target camera: keep the rotation for the guess.
-        c.T_ref_target = LidarRotationFromCameras(v->T_a_b, *ref.calibration, *tgt.calibration);
+        c.T_ref_target = LidarRotationFromCameras(v->T_a_b, *ref.session->calibration, *tgt.calibration);
         ++passed;
       }
     }
@@ -347,46 +460,45 @@ Status VisualCandidates(const Session& ref, const Session& tgt, const PipelineOp
   return Status::Ok();
 }
 
-/// Lidar-only candidates (lma): ScanContext index over reference scan keyframes, one query
-/// per lma_stride_s of the target.
-Status LidarCandidates(const Session& ref, const Session& tgt, AggregateStore& ref_store, AggregateStore& tgt_store,
-                       const PipelineOptions& o, AlignmentResult& res) {
+/// Lidar candidates (lma; vlma's lidar retrieval): a ScanContext ring-key index over the
+/// reference scans of every reference, one query per target query scan.
+Status LidarCandidates(std::span<const ReferenceSession> refs, const SessionIndex& tgt_index, const PipelineOptions& o,
+                       AlignmentResult& res) {
   auto t0 = Clock::now();
-  const std::vector<size_t> ref_kf = SelectScanKeyframes(ref, o.keyframes);
-  res.reference_keyframes = ref_kf.size();
-  std::vector<TimeNs> queries;
-  for (TimeNs t = tgt.trajectory.begin_time(); t <= tgt.trajectory.end_time(); t += FromSeconds(o.lma_stride_s)) queries.push_back(t);
-  res.target_queries = queries.size();
-  std::vector<ScanContext> ref_sc(ref_kf.size());
-  std::vector<char> ok(ref_kf.size(), 0);
-#pragma omp parallel for schedule(dynamic) num_threads(o.num_threads)
-  for (size_t i = 0; i < ref_kf.size(); ++i) {
-    auto a = ref_store.Get(ref_kf[i], o.aggregate.radius);
-    if (a->aggregate.cloud.empty()) continue;
-    auto sc = MakeScanContext(a->aggregate.cloud, o.scancontext);
-    if (!sc.ok()) continue;
-    ref_sc[i] = std::move(sc).value();
-    ok[i] = 1;
-  }
   ScanContextIndex index;
-  for (size_t i = 0; i < ref_kf.size(); ++i) {
-    if (ok[i]) VLMA_RETURN_IF_ERROR(index.Add(i, ref_sc[i]));
+  size_t entries = 0;
+  for (size_t r = 0; r < refs.size(); ++r) {
+    const auto& scans = refs[r].index->scans;
+    for (size_t k = 0; k < scans.size(); ++k) {
+      if (!scans[k].reference || scans[k].descriptor.empty()) continue;
+      VLMA_RETURN_IF_ERROR(
+          index.Add(PackEntryId(static_cast<std::uint32_t>(r), static_cast<std::uint32_t>(k)), scans[k].descriptor));
+      ++entries;
+    }
+  }
+  std::vector<const IndexedScan*> queries;
+  for (const auto& s : tgt_index.scans) {
+    if (s.query && !s.descriptor.empty()) queries.push_back(&s);
+  }
+  if (o.method == Method::kLma) {
+    res.reference_keyframes = entries;
+    res.target_queries = queries.size();
   }
   std::vector<MatchCandidate> found(queries.size());
   std::vector<char> hit(queries.size(), 0);
+  ScanContextIndex::QueryOptions qo;
+  qo.max_distance = o.scancontext_max_distance;
 #pragma omp parallel for schedule(dynamic) num_threads(o.num_threads)
   for (size_t q = 0; q < queries.size(); ++q) {
-    auto b = tgt_store.Get(tgt_store.NearestScan(queries[q]), o.aggregate.radius);
-    if (b->aggregate.cloud.empty()) continue;
-    auto sc = MakeScanContext(b->aggregate.cloud, o.scancontext);
-    if (!sc.ok()) continue;
-    ScanContextIndex::QueryOptions qo;
-    qo.max_distance = o.scancontext_max_distance;
-    auto m = index.Query(*sc, qo);
+    if (index.empty()) continue;
+    auto m = index.Query(queries[q]->descriptor, qo);
     if (!m.ok() || m->empty()) continue;
+    const auto id = static_cast<EntryId>(m->front().id);
     MatchCandidate& c = found[q];
-    c.target_time = b->aggregate.middle_stamp;
-    c.reference_time = ref.scans[ref_kf[m->front().id]].stamp;
+    c.reference = EntrySession(id);
+    c.reference_id = refs[c.reference].id;
+    c.target_time = queries[q]->stamp;
+    c.reference_time = refs[c.reference].index->scans[EntryKeyframe(id)].stamp;
     c.lpr_run = true;
     c.sc_distance = m->front().distance.distance;
     // Query = a = target, stored = b = reference: R_target_ref = Rz(yaw); keep R_ref_target.
@@ -396,144 +508,89 @@ Status LidarCandidates(const Session& ref, const Session& tgt, AggregateStore& r
     c.lidar_retrieved = true;
     hit[q] = 1;
   }
-  for (size_t q = 0; q < queries.size(); ++q) {
-    if (hit[q]) res.candidates.push_back(found[q]);
-  }
   size_t found_count = 0;
-  for (char h : hit) found_count += h != 0;
+  for (size_t q = 0; q < queries.size(); ++q) {
+    if (!hit[q]) continue;
+    res.candidates.push_back(found[q]);
+    ++found_count;
+  }
   res.stages.push_back({"lpr_retrieval", queries.size(), found_count, MsSince(t0)});
   return Status::Ok();
 }
 
-}  // namespace
-
-Result<AlignmentResult> AlignSessions(const Session& ref, const Session& tgt, const PipelineOptions& o,
-                                      const PipelineProgress& progress) {
-  VLMA_RETURN_IF_ERROR(o.Validate());
-  const auto t_start = Clock::now();
-  if (ref.trajectory.empty() || tgt.trajectory.empty()) return InvalidArgument("a session has an empty trajectory");
-  if (ref.scans.empty() || tgt.scans.empty()) return FailedPrecondition("both sessions need lidar scans");
-  if (UsesImages(o.method)) {
-    if (ref.images.empty() || tgt.images.empty() || !ref.calibration || !tgt.calibration) {
-      return FailedPrecondition(std::string("method ") + MethodName(o.method) +
-                                " needs images and calibration in both sessions; use --method lma for lidar-only sessions");
-    }
-  }
-  AlignmentResult res;
-  res.method = o.method;
-  ScanCacheOptions cache_options;
-  cache_options.capacity = static_cast<size_t>(4 * o.fitness_radius + 64);
-  cache_options.crop = o.aggregate.crop;
-  cache_options.scan_voxel = 0.05;
-  ScanCache ref_cache(ref, cache_options);
-  ScanCache tgt_cache(tgt, cache_options);
-  AggregateStore ref_store(ref_cache, o.aggregate), tgt_store(tgt_cache, o.aggregate);
-
-  if (o.method == Method::kGicp) {
-    auto t0 = Clock::now();
-    std::vector<size_t> all_r(ref.scans.size()), all_t(tgt.scans.size());
-    for (size_t i = 0; i < all_r.size(); ++i) all_r[i] = i;
-    for (size_t i = 0; i < all_t.size(); ++i) all_t[i] = i;
-    auto map_r = BuildMap(ref_cache, all_r, 0.3);
-    auto map_t = BuildMap(tgt_cache, all_t, 0.3);
-    if (!map_r.ok()) return map_r.status();
-    if (!map_t.ok()) return map_t.status();
-    GicpOptions g = o.gicp;
-    g.num_threads = o.num_threads;
-    auto fit = AlignGicp(*map_r, *map_t, Pose::Identity(), g);
-    if (!fit.ok()) return fit.status();
-    const KdTree tree(map_r->points);
-    auto fr = EvaluateFitness(tree, *map_t, fit->T_target_source, o.fitness_max_distance, o.num_threads);
-    MatchCandidate c;
-    c.registered = true;
-    c.T_ref_target = fit->T_target_source;
-    c.gicp_iterations = fit->iterations;
-    if (fr.ok()) {
-      c.fitness_mean = fr->mean_distance;
-      c.fitness_inlier_ratio = fr->inlier_ratio;
-    }
-    c.fitness_pass = fr.ok() && fr->mean_distance <= o.fitness_max_mean && fr->inlier_ratio >= o.fitness_min_inlier_ratio;
-    c.verdict = c.fitness_pass ? "accepted" : "fitness";
-    res.candidates.push_back(c);
-    res.stages.push_back({"register", 1, c.fitness_pass ? 1u : 0u, MsSince(t0)});
-    res.spline = SE3Spline::Constant(c.T_ref_target, tgt.trajectory.begin_time(), tgt.trajectory.end_time());
-    res.status = AlignmentResult::Status::kAligned;  // the naive baseline always answers
-    res.message = c.fitness_pass ? "whole-map GICP" : "whole-map GICP (fitness check failed)";
-    res.aligned = ApplyAlignment(res.spline, tgt.trajectory);
-    res.total_ms = MsSince(t_start);
-    return res;
-  }
-
-  const bool vlma_mode = o.method == Method::kVlma || o.method == Method::kVlmaRigid;
-  if (UsesImages(o.method)) VLMA_RETURN_IF_ERROR(VisualCandidates(ref, tgt, o, res, progress));
-  if (o.method == Method::kLma || (vlma_mode && o.lidar_retrieval)) {
-    const size_t keyframes = res.reference_keyframes, queries = res.target_queries;
-    VLMA_RETURN_IF_ERROR(LidarCandidates(ref, tgt, ref_store, tgt_store, o, res));
-    if (o.method != Method::kLma) {  // keep the visual counts in the report
-      res.reference_keyframes = keyframes;
-      res.target_queries = queries;
-    }
-  }
-  Report(progress, "lpr", 0.45);
-
-  // LPR filter (vlma modes only; vma skips it, lma used it for retrieval).
-  auto t0 = Clock::now();
-  const bool lpr = (o.method == Method::kVlma || o.method == Method::kVlmaRigid) && o.scancontext_filter;
-  size_t lpr_in = 0, lpr_out = 0;
-  // Per registration_stride_s of target time, one visual candidate (the most inliers, then
-  // the best score) and one lidar-retrieved candidate: the relative trajectory is smooth at
-  // that scale and registrations are not cheap. The two kinds do not displace each other (a
-  // verified view across the route must not hide a lidar match at the same time).
+/// Per registration_stride_s of target time, one visual candidate (the most inliers, then
+/// the best score) and one lidar-retrieved candidate: the relative trajectory is smooth at
+/// that scale and registrations are not cheap. The two kinds do not displace each other (a
+/// verified view across the route must not hide a lidar match at the same time). The rest
+/// are marked "thinned". Returns the kept candidate indices.
+std::vector<size_t> Thin(AlignmentResult& res, TimeNs t_begin, const PipelineOptions& o) {
   std::map<std::pair<TimeNs, bool>, size_t> per_slot;
   const TimeNs stride = std::max<TimeNs>(1, FromSeconds(o.registration_stride_s));
+  auto better = [](const MatchCandidate& x, const MatchCandidate& y) {
+    return std::make_tuple(!x.lidar_retrieved, x.inliers, x.bow_score) >
+           std::make_tuple(!y.lidar_retrieved, y.inliers, y.bow_score);
+  };
   for (size_t i = 0; i < res.candidates.size(); ++i) {
     const auto& c = res.candidates[i];
     if (!(c.verified || c.lidar_retrieved)) continue;
-    const std::pair<TimeNs, bool> slot{(c.target_time - tgt.trajectory.begin_time()) / stride, c.lidar_retrieved};
+    const std::pair<TimeNs, bool> slot{(c.target_time - t_begin) / stride, c.lidar_retrieved};
     auto it = per_slot.find(slot);
-    auto better = [&](const MatchCandidate& x, const MatchCandidate& y) {
-      // Visually verified first (inliers), then the score.
-      return std::make_tuple(!x.lidar_retrieved, x.inliers, x.bow_score) >
-             std::make_tuple(!y.lidar_retrieved, y.inliers, y.bow_score);
-    };
     if (it == per_slot.end() || better(c, res.candidates[it->second])) per_slot[slot] = i;
   }
+  std::vector<char> kept(res.candidates.size(), 0);
   std::vector<size_t> todo;
-  for (const auto& [slot, i] : per_slot) todo.push_back(i);
+  for (const auto& [slot, i] : per_slot) {
+    todo.push_back(i);
+    kept[i] = 1;
+  }
   for (size_t i = 0; i < res.candidates.size(); ++i) {
     auto& c = res.candidates[i];
-    if ((c.verified || c.lidar_retrieved) &&
-        std::find(todo.begin(), todo.end(), i) == todo.end()) c.verdict = "thinned";
+    if ((c.verified || c.lidar_retrieved) && !kept[i]) c.verdict = "thinned";
   }
+  return todo;
+}
+
+/// Stage timings accumulated over the references.
+struct StageClock {
+  size_t in = 0, out = 0;
+  double ms = 0;
+};
+
+/// LPR check and registration of the candidates `todo` of reference r (all in its context).
+void CheckAndRegister(const ReferenceSession& ref, SessionContext& ref_ctx, SessionContext& tgt_ctx,
+                      std::vector<size_t> todo, bool lpr, const PipelineOptions& o, AlignmentResult& res,
+                      StageClock& lpr_clock, StageClock& reg_clock, const std::function<void(size_t)>& on_done) {
+  auto t0 = Clock::now();
   if (lpr) {
-    lpr_in = todo.size();
+    lpr_clock.in += todo.size();
 #pragma omp parallel for schedule(dynamic) num_threads(o.num_threads)
     for (size_t k = 0; k < todo.size(); ++k) {
-      if (!res.candidates[todo[k]].lidar_retrieved) RunLpr(ref_store, tgt_store, res.candidates[todo[k]], o);
+      if (IsCancelled(o)) continue;
+      if (!res.candidates[todo[k]].lidar_retrieved) RunLpr(ref_ctx.store, tgt_ctx.store, res.candidates[todo[k]], o);
     }
     std::vector<size_t> kept;
     for (size_t i : todo) {
       if (res.candidates[i].lpr_pass) kept.push_back(i);
     }
+    on_done(todo.size() - kept.size());
     todo.swap(kept);
-    lpr_out = todo.size();
-    res.stages.push_back({"lpr", lpr_in, lpr_out, MsSince(t0)});
+    lpr_clock.out += todo.size();
+    lpr_clock.ms += MsSince(t0);
   }
-  Report(progress, "register", 0.55);
-
   // Registration with the best rotation guess, then the fitness check.
   t0 = Clock::now();
-  std::atomic<size_t> done{0};
-  std::mutex progress_mutex;
+  reg_clock.in += todo.size();
 #pragma omp parallel for schedule(dynamic) num_threads(o.num_threads)
   for (size_t k = 0; k < todo.size(); ++k) {
+    if (IsCancelled(o)) continue;
     MatchCandidate& c = res.candidates[todo[k]];
     Pose guess = Pose::Identity();
     if (c.verify_run && c.verified) guess = c.T_ref_target;  // camera rotation, in lidar frames
     else if (c.lpr_run) guess = YawPose(c.sc_yaw_deg * M_PI / 180.0);
-    const Registered r = Register(ref_store, tgt_store, c.reference_time, c.target_time, guess, o);
+    const Registered r = Register(ref_ctx.store, tgt_ctx.store, c.reference_time, c.target_time, guess, o);
     c.registered = r.ok;
     c.T_ref_target = r.T_ref_target;
+    c.T_frame_target = ref.T_frame_ref.Evaluate(c.reference_time) * r.T_ref_target;
     c.gicp_iterations = r.iterations;
     c.fitness_mean = r.fitness_mean;
     c.fitness_inlier_ratio = r.fitness_inlier_ratio;
@@ -541,15 +598,125 @@ Result<AlignmentResult> AlignSessions(const Session& ref, const Session& tgt, co
     const double max_mean = lidar_only ? o.lidar_only_max_mean : o.fitness_max_mean;
     const double min_ratio = lidar_only ? o.lidar_only_min_inlier_ratio : o.fitness_min_inlier_ratio;
     c.fitness_pass = r.ok && r.fitness_mean <= max_mean && r.fitness_inlier_ratio >= min_ratio;
-    const size_t n = ++done;
-    if (progress) {
-      std::lock_guard<std::mutex> lock(progress_mutex);
-      progress("register", 0.55 + 0.35 * static_cast<double>(n) / std::max<size_t>(1, todo.size()));
+    on_done(1);
+  }
+  for (size_t i : todo) reg_clock.out += res.candidates[i].fitness_pass;
+  reg_clock.ms += MsSince(t0);
+}
+
+void AssignVerdicts(AlignmentResult& res) {
+  for (auto& c : res.candidates) {
+    if (c.verdict == "thinned") continue;
+    if (c.filter_inlier) c.verdict = "accepted";
+    else if (c.best_for_target) c.verdict = "filter";
+    else if (c.fitness_pass) c.verdict = "not_best_for_target";
+    else if (c.registered) c.verdict = "fitness";
+    else if (c.lpr_run && !c.lpr_pass) c.verdict = "scancontext";
+    else if (c.verify_run && !c.verified) c.verdict = "verify";
+    else c.verdict = "register";
+  }
+}
+
+/// The naive baseline: GICP of the two whole maps from the identity.
+Result<AlignmentResult> WholeMapGicp(const Session& ref, const Session& tgt, const PipelineOptions& o) {
+  const auto t_start = Clock::now();
+  AlignmentResult res;
+  res.method = o.method;
+  SessionContext rc(ref, o), tc(tgt, o);
+  std::vector<size_t> all_r(ref.scans.size()), all_t(tgt.scans.size());
+  for (size_t i = 0; i < all_r.size(); ++i) all_r[i] = i;
+  for (size_t i = 0; i < all_t.size(); ++i) all_t[i] = i;
+  auto map_r = BuildMap(rc.cache, all_r, 0.3);
+  auto map_t = BuildMap(tc.cache, all_t, 0.3);
+  if (!map_r.ok()) return map_r.status();
+  if (!map_t.ok()) return map_t.status();
+  GicpOptions g = o.gicp;
+  g.num_threads = o.num_threads;
+  auto fit = AlignGicp(*map_r, *map_t, Pose::Identity(), g);
+  if (!fit.ok()) return fit.status();
+  const KdTree tree(map_r->points);
+  auto fr = EvaluateFitness(tree, *map_t, fit->T_target_source, o.fitness_max_distance, o.num_threads);
+  MatchCandidate c;
+  c.registered = true;
+  c.T_ref_target = c.T_frame_target = fit->T_target_source;
+  c.gicp_iterations = fit->iterations;
+  if (fr.ok()) {
+    c.fitness_mean = fr->mean_distance;
+    c.fitness_inlier_ratio = fr->inlier_ratio;
+  }
+  c.fitness_pass = fr.ok() && fr->mean_distance <= o.fitness_max_mean && fr->inlier_ratio >= o.fitness_min_inlier_ratio;
+  c.verdict = c.fitness_pass ? "accepted" : "fitness";
+  res.candidates.push_back(c);
+  res.stages.push_back({"register", 1, c.fitness_pass ? 1u : 0u, MsSince(t_start)});
+  res.spline = SE3Spline::Constant(c.T_ref_target, tgt.trajectory.begin_time(), tgt.trajectory.end_time());
+  res.status = AlignmentResult::Status::kAligned;  // the naive baseline always answers
+  res.message = c.fitness_pass ? "whole-map GICP" : "whole-map GICP (fitness check failed)";
+  res.aligned = ApplyAlignment(res.spline, tgt.trajectory);
+  res.total_ms = MsSince(t_start);
+  return res;
+}
+
+Status CheckInputs(std::span<const ReferenceSession> refs, const Session& tgt, const PipelineOptions& o) {
+  if (refs.empty()) return InvalidArgument("no reference sessions to align to");
+  if (tgt.trajectory.empty()) return InvalidArgument("the target session has an empty trajectory");
+  if (tgt.scans.empty()) return FailedPrecondition("the target session has no lidar scans");
+  for (size_t r = 0; r < refs.size(); ++r) {
+    const auto& ref = refs[r];
+    const std::string name = "reference " + std::to_string(ref.id);
+    if (!ref.session || !ref.index) return InvalidArgument(name + " has no session or index");
+    if (ref.session->trajectory.empty()) return InvalidArgument(name + " has an empty trajectory");
+    if (ref.session->scans.empty()) return FailedPrecondition(name + " has no lidar scans");
+    if (UsesImages(o.method) && !ref.session->calibration) {
+      return FailedPrecondition(name + " has no calibration; method " + MethodName(o.method) + " needs images");
     }
   }
-  size_t fit_ok = 0;
-  for (size_t i : todo) fit_ok += res.candidates[i].fitness_pass;
-  res.stages.push_back({"register", todo.size(), fit_ok, MsSince(t0)});
+  if (UsesImages(o.method) && (!tgt.calibration || tgt.images.empty())) {
+    return FailedPrecondition(std::string("method ") + MethodName(o.method) +
+                              " needs images and calibration in both sessions; use --method lma for lidar-only sessions");
+  }
+  if (o.method == Method::kGicp && refs.size() != 1) return InvalidArgument("method gicp aligns to exactly one reference");
+  return Status::Ok();
+}
+
+Result<AlignmentResult> AlignWith(std::span<const ReferenceSession> refs, const Session& tgt, SessionContext& tgt_ctx,
+                                  SessionContext* single_ref_ctx, const SessionIndex& tgt_index,
+                                  const PipelineOptions& o, const PipelineProgress& progress) {
+  const auto t_start = Clock::now();
+  AlignmentResult res;
+  res.method = o.method;
+  const bool vlma_mode = o.method == Method::kVlma || o.method == Method::kVlmaRigid;
+  if (UsesImages(o.method)) VLMA_RETURN_IF_ERROR(VisualCandidates(refs, tgt, tgt_index, o, res));
+  if (o.method == Method::kLma || (vlma_mode && o.lidar_retrieval)) VLMA_RETURN_IF_ERROR(LidarCandidates(refs, tgt_index, o, res));
+  Report(progress, "register", 0.1);
+
+  const std::vector<size_t> todo = Thin(res, tgt.trajectory.begin_time(), o);
+  // LPR filter (vlma modes only; vma skips it, lma used it for retrieval). References one
+  // at a time, so only one reference's scans and aggregates are in memory.
+  const bool lpr = vlma_mode && o.scancontext_filter;
+  std::map<size_t, std::vector<size_t>> by_reference;
+  for (size_t i : todo) by_reference[res.candidates[i].reference].push_back(i);
+  StageClock lpr_clock, reg_clock;
+  std::atomic<size_t> done{0};
+  std::mutex progress_mutex;
+  const auto on_done = [&](size_t n) {
+    const size_t d = done += n;
+    if (!progress) return;
+    std::lock_guard<std::mutex> lock(progress_mutex);
+    progress("register", 0.1 + 0.85 * static_cast<double>(d) / static_cast<double>(std::max<size_t>(1, todo.size())));
+  };
+  for (auto& [r, items] : by_reference) {
+    std::unique_ptr<SessionContext> owned;
+    SessionContext* ctx = single_ref_ctx;
+    if (!ctx) {
+      owned = std::make_unique<SessionContext>(*refs[r].session, o);
+      ctx = owned.get();
+    }
+    if (IsCancelled(o)) break;
+    CheckAndRegister(refs[r], *ctx, tgt_ctx, items, lpr, o, res, lpr_clock, reg_clock, on_done);
+  }
+  if (IsCancelled(o)) return Cancelled("alignment cancelled");
+  if (lpr) res.stages.push_back({"lpr", lpr_clock.in, lpr_clock.out, lpr_clock.ms});
+  res.stages.push_back({"register", reg_clock.in, reg_clock.out, reg_clock.ms});
 
   // Best-fitness match per target time.
   std::map<TimeNs, size_t> best;
@@ -564,16 +731,16 @@ Result<AlignmentResult> AlignSessions(const Session& ref, const Session& tgt, co
     res.candidates[i].best_for_target = true;
     chosen.push_back(i);
   }
-  Report(progress, "filter", 0.92);
+  Report(progress, "filter", 0.96);
 
   // Robust consensus (vlma modes); the paper's vma/lma keep the best single transform.
-  t0 = Clock::now();
+  auto t0 = Clock::now();
   std::vector<RelativePoseMeasurement> meas;
   for (size_t i : chosen) {
     const auto& c = res.candidates[i];
     RelativePoseMeasurement m;
     m.target_time = c.target_time;
-    m.T_ref_target = c.T_ref_target;
+    m.T_ref_target = c.T_frame_target;
     auto p = tgt.trajectory.At(c.target_time);
     m.anchor_target = p.ok() ? Eigen::Vector3d(p->translation()) : Eigen::Vector3d::Zero();
     meas.push_back(m);
@@ -593,17 +760,7 @@ Result<AlignmentResult> AlignSessions(const Session& ref, const Session& tgt, co
     res.relative = {meas[b]};
   }
   res.stages.push_back({"filter", meas.size(), res.relative.size(), MsSince(t0)});
-
-  for (auto& c : res.candidates) {
-    if (c.verdict == "thinned") continue;
-    if (c.filter_inlier) c.verdict = "accepted";
-    else if (c.best_for_target) c.verdict = "filter";
-    else if (c.fitness_pass) c.verdict = "not_best_for_target";
-    else if (c.registered) c.verdict = "fitness";
-    else if (c.lpr_run && !c.lpr_pass) c.verdict = "scancontext";
-    else if (c.verify_run && !c.verified) c.verdict = "verify";
-    else c.verdict = "register";
-  }
+  AssignVerdicts(res);
 
   const size_t needed = vlma_mode ? static_cast<size_t>(o.min_relative_poses) : 1u;
   if (res.relative.size() < needed) {
@@ -634,6 +791,83 @@ Result<AlignmentResult> AlignSessions(const Session& ref, const Session& tgt, co
   res.message = "aligned with " + std::to_string(res.relative.size()) + " relative poses";
   res.total_ms = MsSince(t_start);
   Report(progress, "done", 1.0);
+  return res;
+}
+
+/// Stage reports of an index, prefixed (e.g. "reference features").
+void AppendStages(const SessionIndex& index, const std::string& who, std::vector<StageReport>& out) {
+  for (const auto& s : index.stages) out.push_back({who + " " + s.name, s.in, s.out, s.time_ms});
+}
+
+}  // namespace
+
+Result<SessionIndex> IndexSession(const Session& session, const PipelineOptions& options, const IndexOptions& what,
+                                  const PipelineProgress& progress) {
+  SessionContext ctx(session, options);
+  return IndexWith(session, ctx, options, what, progress);
+}
+
+Result<Vocabulary> TrainVocabulary(const SessionIndex& index, const VocabularyOptions& options) {
+  std::vector<std::vector<Descriptor>> training;
+  for (const auto& im : index.images) {
+    if (im.reference) training.push_back(im.features.descriptors);
+  }
+  return Vocabulary::Train(training, options);
+}
+
+void ApplyVocabulary(const Vocabulary& vocabulary, SessionIndex& index) {
+  for (auto& im : index.images) im.bow = vocabulary.Transform(im.features.descriptors);
+}
+
+Result<AlignmentResult> AlignToReferences(std::span<const ReferenceSession> references, const Session& target,
+                                          const SessionIndex& target_index, const PipelineOptions& options,
+                                          const PipelineProgress& progress) {
+  VLMA_RETURN_IF_ERROR(options.Validate());
+  VLMA_RETURN_IF_ERROR(CheckInputs(references, target, options));
+  if (options.method == Method::kGicp) return WholeMapGicp(*references.front().session, target, options);
+  SessionContext tgt_ctx(target, options);
+  return AlignWith(references, target, tgt_ctx, nullptr, target_index, options, progress);
+}
+
+Result<AlignmentResult> AlignSessions(const Session& ref, const Session& tgt, const PipelineOptions& o,
+                                      const PipelineProgress& progress) {
+  VLMA_RETURN_IF_ERROR(o.Validate());
+  const auto t_start = Clock::now();
+  SessionIndex ref_index;  // filled below; the reference spans the call
+  ReferenceSession reference{0, &ref, &ref_index, SE3Spline()};
+  VLMA_RETURN_IF_ERROR(CheckInputs({&reference, 1}, tgt, o));
+  if (o.method == Method::kGicp) return WholeMapGicp(ref, tgt, o);
+
+  // One context per session for the whole call: the aggregates described for retrieval are
+  // the ones the registration of lidar candidates uses.
+  SessionContext ref_ctx(ref, o), tgt_ctx(tgt, o);
+  const bool images = UsesImages(o.method);
+  const bool scans = o.method == Method::kLma || o.lidar_retrieval;
+  IndexOptions what_ref{.reference = true, .query = false, .images = images, .scans = scans};
+  IndexOptions what_tgt{.reference = false, .query = true, .images = images, .scans = scans};
+  VLMA_ASSIGN_OR_RETURN(ref_index, IndexWith(ref, ref_ctx, o, what_ref, ProgressSpan{progress, 0.0, 0.25}));
+  VLMA_ASSIGN_OR_RETURN(SessionIndex tgt_index, IndexWith(tgt, tgt_ctx, o, what_tgt, ProgressSpan{progress, 0.25, 0.45}));
+  size_t words = 0;
+  double vocab_ms = 0;
+  if (images) {
+    const auto t0 = Clock::now();
+    auto vocab = TrainVocabulary(ref_index, o.vocabulary);
+    if (!vocab.ok()) return vocab.status().WithContext("training the vocabulary on the reference keyframes");
+    ApplyVocabulary(*vocab, ref_index);
+    ApplyVocabulary(*vocab, tgt_index);
+    words = vocab->num_words();
+    vocab_ms = MsSince(t0);
+  }
+  VLMA_ASSIGN_OR_RETURN(AlignmentResult res, AlignWith({&reference, 1}, tgt, tgt_ctx, &ref_ctx, tgt_index, o,
+                                                        ProgressSpan{progress, 0.45, 1.0}));
+  std::vector<StageReport> stages;
+  AppendStages(ref_index, "reference", stages);
+  AppendStages(tgt_index, "target", stages);
+  if (images) stages.push_back({"vocabulary", ref_index.images.size(), words, vocab_ms});
+  stages.insert(stages.end(), res.stages.begin(), res.stages.end());
+  res.stages = std::move(stages);
+  res.vocabulary_words = words;
+  res.total_ms = MsSince(t_start);
   return res;
 }
 

@@ -15,9 +15,17 @@
 /// (whole-map GICP from the identity, the naive baseline).
 /// Frames: T_ref_target maps target-world points into the reference world frame; the
 /// aligned trajectory is T_refworld_lidar(t) = T_ref_target(t) * T_targetworld_lidar(t).
-/// Thread safety: AlignSessions is reentrant; it uses options.num_threads internally.
+/// Two entry points: AlignSessions (a reference and a target session, e.g. two folders) and
+/// AlignToReferences (a target against many indexed references that already share one frame,
+/// e.g. an archive; each reference brings T_frame_ref(t), the matches to any of them place
+/// the target in that frame). AlignSessions = IndexSession on both + a vocabulary trained on
+/// the reference + AlignToReferences with one reference whose frame is its own world.
+/// Thread safety: both are reentrant; they use options.num_threads internally.
 
+#include <atomic>
+#include <cstdint>
 #include <functional>
+#include <span>
 #include <string>
 #include <vector>
 
@@ -76,18 +84,35 @@ struct PipelineOptions {
   /// R of the aggregates of the fitness check; the paper uses 2R (36), equal to
   /// aggregate.radius reuses the registration's aggregates (much cheaper).
   int fitness_radius = 18;
+  /// The fitness check uses every fitness_stride-th point of the target aggregate, >= 1.
+  int fitness_stride = 4;
+  /// Fine registration pairs the target aggregate's coarse (0.4 m voxel) points with the
+  /// reference aggregate at full resolution (far fewer correspondence searches, same
+  /// accuracy on the benchmark pairs); false = both at full resolution.
+  bool coarse_registration_source = true;
+  /// Every scan is downsampled to this voxel as it is loaded (before aggregation), m; 0 = no.
+  double scan_voxel = 0.05;
+  /// Aggregates (with their GICP data, a few MB each) kept per session, >= 1.
+  size_t aggregate_capacity = 32;
   RelativeFilterOptions filter;
   SplineFitOptions spline;
   int min_relative_poses = 2;           ///< fewer consistent poses: no_overlap
   double lma_stride_s = 1.0;            ///< lma: one target query aggregate per this many s
-  double registration_stride_s = 1.0;   ///< at most one candidate registered per this many s
+  /// At most one visual and one lidar candidate registered per this many s of target time:
+  /// one relative pose per 2 s knot interval fixes the spline; denser costs registrations.
+  double registration_stride_s = 2.0;
   int num_threads = 2;
+  /// Optional stop flag, not owned (must outlive the call): once it reads true the call
+  /// skips the remaining registrations and returns CANCELLED.
+  const std::atomic<bool>* cancel = nullptr;
 
   Status Validate() const;
 };
 
 /// One candidate match and every stage's verdict on it (a row of matches.csv).
 struct MatchCandidate {
+  size_t reference = 0;          ///< index into the references of the call
+  std::int64_t reference_id = 0; ///< ReferenceSession::id of that reference
   TimeNs target_time = 0;
   TimeNs reference_time = 0;
   double bow_score = 0;          ///< vpr score (lidar retrieval: 1 - ScanContext distance)
@@ -101,7 +126,8 @@ struct MatchCandidate {
   double sc_yaw_deg = 0;
   bool lpr_pass = false;
   bool registered = false;
-  Pose T_ref_target = Pose::Identity();
+  Pose T_ref_target = Pose::Identity();   ///< target world -> this reference's world
+  Pose T_frame_target = Pose::Identity(); ///< target world -> the common frame (registered)
   int gicp_iterations = 0;
   double fitness_mean = 0;       ///< m
   double fitness_inlier_ratio = 0;
@@ -123,8 +149,9 @@ struct AlignmentResult {
   std::string message;                 ///< why no_overlap, or a summary
   Method method = Method::kVlma;
   std::vector<MatchCandidate> candidates;
-  std::vector<RelativePoseMeasurement> relative;  ///< accepted, filtered T_ref_target(t)
-  SE3Spline spline;                    ///< T_ref_target(t); constant in rigid modes
+  /// Accepted, filtered T_frame_target(t) (for one reference: T_ref_target(t)).
+  std::vector<RelativePoseMeasurement> relative;
+  SE3Spline spline;                    ///< T_frame_target(t); constant in rigid modes
   SplineFitSummary spline_summary;
   Trajectory aligned;                  ///< target T_refworld_lidar at the target's stamps
   std::vector<StageReport> stages;
@@ -134,6 +161,74 @@ struct AlignmentResult {
 
 /// stage name, fraction of the whole job done [0, 1].
 using PipelineProgress = std::function<void(const std::string& stage, double fraction)>;
+
+// ------------------------------------------------------------------ session indexes
+
+/// One image of a session's index: ORB features and (once a vocabulary is applied) BoW.
+struct IndexedImage {
+  size_t image = 0;        ///< index into session.images
+  TimeNs stamp = 0;
+  bool reference = false;  ///< a place-recognition keyframe (2 m / 45 deg): database entry
+  bool query = false;      ///< a rate-limited (<= 5 Hz) query image
+  Features features;
+  BowVector bow;           ///< empty until ApplyVocabulary
+};
+
+/// One ScanContext of a session's index, of the 2R+1 aggregate around `scan`.
+struct IndexedScan {
+  size_t scan = 0;         ///< index into session.scans (the aggregate's middle scan)
+  TimeNs stamp = 0;        ///< session.scans[scan].stamp
+  bool reference = false;  ///< a scan keyframe (motion rule): ScanContext index entry
+  bool query = false;      ///< a lidar query (one per lma_stride_s)
+  ScanContext descriptor;
+};
+
+/// What place recognition needs of a session, computed once (the archive stores it, so a
+/// session never needs its images again). Plain value.
+struct SessionIndex {
+  std::vector<IndexedImage> images;  ///< by increasing stamp
+  std::vector<IndexedScan> scans;    ///< by increasing stamp
+  std::vector<StageReport> stages;   ///< how it was built ("features", "scancontext")
+};
+
+struct IndexOptions {
+  bool reference = true;  ///< entries for when the session is a reference
+  bool query = true;      ///< entries for when it is a target
+  bool images = true;     ///< image features (skipped when the session has no images)
+  bool scans = true;      ///< ScanContext descriptors
+};
+
+/// Builds the index of a session with options.keyframes, .orb, .aggregate, .scancontext,
+/// .lma_stride_s. Images that fail to load are skipped (counted in stages). Errors: invalid
+/// options, an empty trajectory.
+Result<SessionIndex> IndexSession(const Session& session, const PipelineOptions& options,
+                                  const IndexOptions& what = {},
+                                  const PipelineProgress& progress = {});
+
+/// Trains a vocabulary on the descriptors of the index's reference images.
+Result<Vocabulary> TrainVocabulary(const SessionIndex& index, const VocabularyOptions& options);
+/// Fills every image's BoW vector.
+void ApplyVocabulary(const Vocabulary& vocabulary, SessionIndex& index);
+
+/// One reference of AlignToReferences. Non-owning: session and index outlive the call.
+struct ReferenceSession {
+  std::int64_t id = 0;                ///< the caller's id, copied into MatchCandidate
+  const Session* session = nullptr;   ///< trajectory, calibration, scans (scan_source ok)
+  const SessionIndex* index = nullptr;  ///< with BoW vectors from the shared vocabulary
+  /// This reference's world -> the common frame, as a function of the reference's own time
+  /// (e.g. the archive's T_asset_session(t)); identity for the session defining the frame.
+  SE3Spline T_frame_ref;
+};
+
+/// Aligns a target (its session + index, BoW from the same vocabulary as the references')
+/// into the common frame of the references. Candidates from every reference compete (a
+/// stretch matched to any of them is placed), the consensus and the spline run on
+/// T_frame_target = T_frame_ref(t_ref) * T_ref_target. Scans of a reference are only read
+/// when it has candidates. Method gicp needs exactly one reference.
+Result<AlignmentResult> AlignToReferences(std::span<const ReferenceSession> references,
+                                          const Session& target, const SessionIndex& target_index,
+                                          const PipelineOptions& options,
+                                          const PipelineProgress& progress = {});
 
 /// Aligns target into reference. Errors (bad options, missing data for the method, e.g.
 /// images for vlma/vma) are a non-ok status; "no overlap" is an ok result with

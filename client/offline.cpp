@@ -114,11 +114,13 @@ Result<PointCloud> SessionMap(const Session& s, double voxel, const Trajectory* 
 }  // namespace
 
 int AlignCommand(int argc, char** argv) {
-  const Args args(argc, argv, {"--no-scancontext", "--no-verify", "--no-lidar-retrieval", "--quiet", "-h", "--help", "--no-map"},
-                  {"--reference", "--target", "--out", "--method", "--threads"});
+  const Args args(argc, argv, {"--no-scancontext", "--no-verify", "--no-lidar-retrieval", "--quiet", "-h", "--help", "--no-map",
+                                "--full-resolution-source"},
+                  {"--reference", "--target", "--out", "--method", "--threads", "--registration-stride", "--scan-voxel"});
   if (args.has("-h") || args.has("--help")) {
     std::cout << "usage: vlma align --reference REF --target TGT --out OUT [--method vlma|vlma-rigid|vma|lma|gicp]\n"
                  "                  [--no-scancontext] [--no-verify] [--no-lidar-retrieval] [--threads N] [--no-map] [--quiet]\n"
+                 "                  [--registration-stride SECONDS] [--full-resolution-source]\n"
                  "Writes OUT/aligned_trajectory.tum, relative_trajectory.tum, matches.csv, report.json,\n"
                  "merged_map.ply, alignment.png. Exit 0 aligned, 3 no_overlap, 2 bad input.\n";
     return 0;
@@ -135,6 +137,9 @@ int AlignCommand(int argc, char** argv) {
   o.geometric_verification = !args.has("--no-verify");
   o.lidar_retrieval = !args.has("--no-lidar-retrieval");
   if (args.has("--threads")) o.num_threads = std::atoi(args.get("--threads").c_str());
+  if (args.has("--registration-stride")) o.registration_stride_s = std::atof(args.get("--registration-stride").c_str());
+  o.coarse_registration_source = !args.has("--full-resolution-source");
+  if (args.has("--scan-voxel")) o.scan_voxel = std::atof(args.get("--scan-voxel").c_str());
   if (auto st = o.Validate(); !st.ok()) return BadInput(st.message());
 
   auto ref = Load(args.get("--reference"), "reference");
@@ -220,6 +225,10 @@ int EvaluateCommand(int argc, char** argv) {
       field("ate_max_m", ate->max);
       field("ate_poses", static_cast<double>(ate->pairs));
       field("ate_skipped_far", static_cast<double>(ate->skipped_far));
+      // Per-pose errors, for plots of error against time (where a spike sits).
+      std::ofstream csv(dir / "ate_errors.csv");
+      csv << "target_time_s,error_m\n" << std::setprecision(15);
+      for (size_t i = 0; i < ate->errors.size(); ++i) csv << ToSeconds(ate->error_stamps[i]) << "," << ate->errors[i] << "\n";
     } else {
       std::printf("ATE: %s\n", ate.status().message().c_str());
     }

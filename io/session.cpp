@@ -360,6 +360,7 @@ Result<PointCloud> Session::LoadScan(size_t i) const {
     return OutOfRange("scan index " + std::to_string(i) + " out of range (session has " +
                       std::to_string(scans.size()) + " scans)");
   }
+  if (scan_source) return scan_source(i);
   return ReadPointCloud(scans[i].path);
 }
 

@@ -12,6 +12,7 @@
 /// Images and scans are loaded lazily (a 2000-scan session never sits in memory).
 
 #include <filesystem>
+#include <functional>
 #include <map>
 #include <optional>
 #include <string>
@@ -77,6 +78,10 @@ struct Session {
   SessionMetadata metadata;
   std::vector<StampedFile> images;  ///< sorted by stamp
   std::vector<StampedFile> scans;   ///< sorted by stamp
+  /// Optional: where scans come from when not from files (e.g. an archive). When set,
+  /// LoadScan(i) returns scan_source(i) and scans[i].path may be empty. Must be
+  /// thread-safe (scans are loaded concurrently).
+  std::function<Result<PointCloud>(size_t)> scan_source;
 
   Result<Image> LoadImage(size_t i, bool grayscale = true) const;
   Result<PointCloud> LoadScan(size_t i) const;
