@@ -1,0 +1,381 @@
+#pragma once
+/// The session archive: one SQLite file holding, per asset, every mapping session (its
+/// trajectory, calibration, keyframes with features / BoW / ScanContext / thumbnails, and
+/// compact scans), each session's alignment into the asset frame, plus the server's job and
+/// upload bookkeeping.
+///
+/// Frames: a session's trajectory is T_world_lidar in its own world frame. The asset frame
+/// is the world frame of the asset's root session (AssetRecord::frame_session_id); an
+/// alignment maps a session into it (T_asset_session(t), T_asset_lidar = T_asset_session *
+/// T_world_lidar).
+///
+/// Ids are SQLite rowids (int64 > 0) and are never reused while the row exists. Times named
+/// *_at are Unix nanoseconds (system clock) set by the archive; stamps are sensor TimeNs.
+///
+/// Errors: unknown ids -> NOT_FOUND naming the id; invalid values (bad names, NaN poses,
+/// non-increasing stamps, mismatched feature sizes, corrupt scan blobs) -> INVALID_ARGUMENT
+/// naming the field, detected before anything is written; name clashes -> ALREADY_EXISTS;
+/// state conflicts -> FAILED_PRECONDITION; a damaged stored blob -> DATA_LOSS; SQLite
+/// lock timeouts -> UNAVAILABLE.
+/// Atomicity: every method is one SQLite transaction. A failed call leaves the archive
+/// exactly as it was (multi-row writes such as InsertSession and StoreAlignment are all or
+/// nothing).
+///
+/// Thread safety: an Archive owns one SQLite connection guarded by a mutex; every method
+/// may be called from any thread concurrently (calls are serialised, so a long InsertSession
+/// delays readers of the same Archive). Several Archive objects or processes may open the
+/// same file: WAL mode lets readers run beside one writer, and writers wait up to
+/// ArchiveOptions::busy_timeout_ms for each other.
+
+#include <cstdint>
+#include <filesystem>
+#include <map>
+#include <memory>
+#include <optional>
+#include <span>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "align/features.h"
+#include "align/pipeline.h"
+#include "align/scancontext.h"
+#include "align/spline.h"
+#include "align/vocabulary.h"
+#include "core/status.h"
+#include "core/types.h"
+#include "io/calibration.h"
+#include "io/pointcloud.h"
+#include "io/session.h"
+#include "io/trajectory.h"
+
+namespace vlma {
+
+struct ArchiveOptions {
+  bool create_if_missing = true;   ///< false: NOT_FOUND when the file does not exist
+  /// PRAGMA synchronous: false = NORMAL (WAL: a power cut may lose the last commits, never
+  /// corrupts), true = FULL (every commit durable on return; slower).
+  bool synchronous_full = false;
+  int busy_timeout_ms = 5000;      ///< wait for another connection's lock, ms; >= 0
+
+  /// TESTING ONLY. 0 = migrate to the latest schema; k > 0 = apply migrations up to
+  /// version k only (to build old-layout files for migration tests). An archive opened
+  /// below the latest version supports only the tables that version has.
+  int testing_schema_version = 0;
+  /// TESTING ONLY. >= 0: inside each InsertSession / StoreAlignment, the row write after
+  /// this many rows fails with INTERNAL (fault injection for the atomicity tests). -1 = off.
+  std::int64_t testing_fail_after_rows = -1;
+
+  /// INVALID_ARGUMENT naming the offending field.
+  Status Validate() const;
+};
+
+// ---------------------------------------------------------------- enums
+
+enum class AlignmentState {
+  kPending,    ///< not aligned yet
+  kRoot,       ///< defines the asset frame (T_asset_session = identity)
+  kAligned,    ///< aligned into the asset frame
+  kNoOverlap,  ///< the pipeline found no overlap with the asset's sessions
+  kFailed,     ///< the alignment job failed (message says why)
+};
+enum class JobState { kQueued, kRunning, kSucceeded, kFailed, kCancelled, kInterrupted };
+enum class UploadState { kOpen, kCommitted, kAborted };
+
+/// Lower-case names ("pending", "root", "aligned", "no_overlap", "failed"; "queued",
+/// "running", "succeeded", "failed", "cancelled", "interrupted"; "open", "committed",
+/// "aborted") and their inverses (INVALID_ARGUMENT for an unknown name).
+const char* AlignmentStateName(AlignmentState state);
+const char* JobStateName(JobState state);
+const char* UploadStateName(UploadState state);
+Result<AlignmentState> ParseAlignmentState(std::string_view name);
+Result<JobState> ParseJobState(std::string_view name);
+Result<UploadState> ParseUploadState(std::string_view name);
+
+/// Asset, session and upload-token names: 1-128 characters of [A-Za-z0-9._-].
+/// INVALID_ARGUMENT naming `field` otherwise.
+Status ValidateArchiveName(std::string_view name, std::string_view field);
+
+// ---------------------------------------------------------------- assets, sessions
+
+struct AssetRecord {
+  std::int64_t id = 0;
+  std::string name;
+  TimeNs created_at = 0;
+  std::int64_t frame_session_id = 0;          ///< root session; 0 until one defines the frame
+  bool has_vocabulary = false;
+  std::uint64_t vocabulary_fingerprint = 0;   ///< Vocabulary::fingerprint(); 0 without one
+  size_t num_sessions = 0;
+};
+
+/// One keyframe of a session. On insert `index` is ignored (the archive numbers keyframes
+/// by their position in NewSession::keyframes, from 0).
+struct KeyframeRecord {
+  std::int64_t index = 0;
+  TimeNs stamp = 0;
+  Pose T_world_lidar = Pose::Identity();
+  /// true: a place-recognition keyframe (every 2 m / 45 deg); false: a 5 Hz query frame.
+  bool reference = false;
+  Features features;                  ///< ORB keypoints + descriptors; may be empty
+  BowVector bow;                      ///< BoW of `features` under the asset's vocabulary; may be empty
+  std::optional<ScanContext> scancontext;  ///< only some keyframes have one; keys rebuilt on load
+  ScanContextRingKey scancontext_ring_key = ScanContextRingKey::kMean;  ///< how to rebuild the ring key
+  std::vector<std::uint8_t> thumbnail_jpeg;  ///< caller's JPEG bytes (not checked); empty = none
+  /// Set by StoreAlignment (or at insert for a root session: = T_world_lidar); ignored on
+  /// insert otherwise.
+  std::optional<Pose> T_asset_lidar;
+};
+
+/// One scan to insert: `data` is EncodeScan output (storage/scan_codec.h).
+struct NewScan {
+  TimeNs stamp = 0;
+  std::vector<std::uint8_t> data;
+};
+
+/// Everything InsertSession writes, in one transaction.
+struct NewSession {
+  std::string name;            ///< unique within the asset; ValidateArchiveName rules
+  SessionMetadata metadata;    ///< capture_date should be ISO 8601 (sessions sort by it as text)
+  std::optional<Calibration> calibration;  ///< absent for lidar-only sessions
+  Trajectory trajectory;       ///< T_world_lidar; non-empty, strictly increasing stamps
+  std::vector<KeyframeRecord> keyframes;   ///< stamps non-decreasing
+  std::vector<NewScan> scans;  ///< stamps strictly increasing; index = position
+  /// The asset's vocabulary (Vocabulary::Serialize bytes), set with the session; the asset
+  /// must not have one yet (FAILED_PRECONDITION).
+  std::optional<std::vector<std::uint8_t>> vocabulary;
+  /// The session becomes the asset's root (state kRoot, keyframe T_asset_lidar =
+  /// T_world_lidar); FAILED_PRECONDITION if the asset already has a frame session.
+  bool defines_asset_frame = false;
+};
+
+struct SessionRecord {
+  std::int64_t id = 0;
+  std::int64_t asset_id = 0;
+  std::string name;
+  SessionMetadata metadata;
+  TimeNs created_at = 0;
+  bool has_calibration = false;
+  TimeNs begin_time = 0, end_time = 0;  ///< trajectory span
+  size_t num_poses = 0, num_keyframes = 0, num_reference_keyframes = 0, num_scans = 0;
+  std::int64_t bytes = 0;  ///< blob bytes written by InsertSession (trajectory, calibration,
+                           ///< keyframes, scans)
+  AlignmentState alignment_state = AlignmentState::kPending;
+  std::string alignment_message;
+};
+
+/// What LoadKeyframes reads (the large columns are opt-in).
+struct KeyframeSelect {
+  bool reference_only = false;   ///< only keyframes with reference == true
+  bool with_features = false;    ///< ORB keypoints + descriptors (56 B each, ~28 KB for 500)
+  bool with_bow = true;
+  bool with_scancontext = true;
+  bool with_thumbnails = false;
+};
+
+// ---------------------------------------------------------------- alignment
+
+struct AlignmentQuality {
+  int num_relative_poses = 0;    ///< consistent relative poses the spline was fitted to
+  double spline_rmse_m = 0.0;    ///< translation RMS residual of the fit, metres
+  int spline_iterations = 0;
+  double total_ms = 0.0;         ///< pipeline wall time, ms
+  std::map<std::string, double> figures;  ///< free-form key/value figures (finite)
+};
+
+/// Relative trajectory to one reference session: T_reference_session samples (maps this
+/// session's world into the reference session's world) at target times.
+struct RelativeTrajectory {
+  std::int64_t reference_session_id = 0;  ///< may name a session deleted since
+  Trajectory T_reference_session;
+};
+
+/// One match row; every MatchCandidate field round-trips (its reference / reference_id are
+/// the pipeline call's own; reference_session_id is the archive session it was matched to).
+struct StoredMatch {
+  std::int64_t reference_session_id = 0;
+  MatchCandidate candidate;  ///< every double finite, poses valid
+};
+
+struct KeyframeAssetPose {
+  std::int64_t keyframe_index = 0;  ///< KeyframeRecord::index of this session
+  Pose T_asset_lidar = Pose::Identity();
+};
+
+/// A session's alignment. StoreAlignment replaces any earlier one as a whole.
+struct AlignmentRecord {
+  AlignmentState state = AlignmentState::kAligned;  ///< not kPending
+  std::string message;
+  std::string method;   ///< e.g. "vlma" (MethodName)
+  /// T_asset_session(t) spline; empty control poses allowed unless state == kAligned.
+  SE3SplineParameters T_asset_session;
+  Trajectory T_asset_session_samples;  ///< the spline at the session's trajectory stamps; may be empty
+  std::vector<RelativeTrajectory> relative;
+  std::vector<StoredMatch> matches;
+  AlignmentQuality quality;
+  /// Only for kAligned / kRoot; replaces the keyframes' T_asset_lidar (others become unset).
+  std::vector<KeyframeAssetPose> keyframe_poses;
+  TimeNs created_at = 0;  ///< set by StoreAlignment; ignored on input
+};
+
+struct NearbyKeyframe {
+  std::int64_t session_id = 0;
+  std::int64_t keyframe_index = 0;
+  TimeNs stamp = 0;
+  Pose T_asset_lidar = Pose::Identity();
+  double distance_m = 0.0;  ///< |t(T_asset_lidar) - p_asset|
+};
+
+// ---------------------------------------------------------------- jobs, uploads
+
+struct JobRecord {
+  std::int64_t id = 0;
+  std::string kind;          ///< e.g. "align"
+  std::int64_t session_id = 0;
+  std::string params;        ///< opaque to the archive (e.g. JSON)
+  JobState state = JobState::kQueued;
+  std::string stage;         ///< pipeline stage last reported
+  double percent = 0.0;      ///< [0, 100]
+  std::string message;
+  TimeNs created_at = 0, started_at = 0, finished_at = 0;  ///< 0 = not yet
+};
+
+/// Unset fields match every job.
+struct JobFilter {
+  std::optional<JobState> state = std::nullopt;
+  std::optional<std::int64_t> session_id = std::nullopt;
+};
+
+/// A resumable upload's record (the bytes themselves live in the server's file).
+struct UploadRecord {
+  std::string id;             ///< caller-chosen token; ValidateArchiveName rules
+  std::string asset_name;     ///< ValidateArchiveName rules; the asset need not exist yet
+  std::uint64_t total_bytes = 0;      ///< declared size, <= 2^63 - 1
+  std::string sha256_hex;     ///< declared SHA-256, 64 hex digits (stored lower case)
+  std::uint64_t received_bytes = 0;   ///< <= total_bytes
+  TimeNs created_at = 0;
+  UploadState state = UploadState::kOpen;
+};
+
+// ---------------------------------------------------------------- the archive
+
+class Archive {
+ public:
+  /// Creates (unless !create_if_missing) or opens the archive file and migrates it to the
+  /// current schema (forward migrations in one transaction). Sets WAL, foreign_keys = ON,
+  /// synchronous, busy_timeout. FAILED_PRECONDITION naming both versions when the file's
+  /// schema is newer than this build, or when it is not a vlma archive; NOT_FOUND when the
+  /// file (with !create_if_missing) or its directory does not exist; DATA_LOSS when it is
+  /// not a SQLite file.
+  static Result<std::unique_ptr<Archive>> Open(const std::filesystem::path& db_file,
+                                               const ArchiveOptions& options = {});
+  ~Archive();
+  Archive(const Archive&) = delete;
+  Archive& operator=(const Archive&) = delete;
+
+  /// Schema version of the open file (PRAGMA user_version) / the newest this build knows.
+  int SchemaVersion() const;
+  static int LatestSchemaVersion();
+  const std::filesystem::path& path() const;
+
+  // ---- assets
+  /// ALREADY_EXISTS if the name is taken.
+  Result<std::int64_t> CreateAsset(const std::string& name);
+  Result<AssetRecord> GetAsset(std::int64_t asset_id);
+  Result<AssetRecord> FindAsset(const std::string& name);  ///< NOT_FOUND naming the name
+  Result<std::vector<AssetRecord>> ListAssets();           ///< by name
+  /// `bytes` = Vocabulary::Serialize output (INVALID_ARGUMENT if it does not deserialize).
+  /// FAILED_PRECONDITION if the asset already has a vocabulary (it is set once).
+  Status SetAssetVocabulary(std::int64_t asset_id, std::span<const std::uint8_t> bytes);
+  /// NOT_FOUND if the asset has none.
+  Result<Vocabulary> GetAssetVocabulary(std::int64_t asset_id);
+
+  // ---- sessions
+  /// One transaction: session row, metadata, every keyframe and scan (and the vocabulary /
+  /// asset frame if asked). Returns the session id.
+  Result<std::int64_t> InsertSession(std::int64_t asset_id, const NewSession& session);
+  Result<SessionRecord> GetSession(std::int64_t session_id);
+  /// Time order: capture_date (text), then created_at, then id.
+  Result<std::vector<SessionRecord>> ListSessions(std::int64_t asset_id);
+  /// Deletes the session and everything of it (keyframes, scans, alignment, jobs).
+  /// FAILED_PRECONDITION if a job of it is queued or running, or if it is the asset's frame
+  /// session while another session of the asset is kAligned (their poses are expressed in
+  /// its frame). Deleting the frame session otherwise resets frame_session_id to 0 (the
+  /// vocabulary stays).
+  Status DeleteSession(std::int64_t session_id);
+  Result<Trajectory> LoadTrajectory(std::int64_t session_id);
+  Result<Calibration> LoadCalibration(std::int64_t session_id);  ///< NOT_FOUND if it has none
+  /// In index order.
+  Result<std::vector<KeyframeRecord>> LoadKeyframes(std::int64_t session_id, const KeyframeSelect& select = {});
+  /// Stamp of every scan; scan i = element i.
+  Result<std::vector<TimeNs>> ScanStamps(std::int64_t session_id);
+  /// NOT_FOUND naming the index when out of range; DATA_LOSS for a damaged blob.
+  Result<PointCloud> LoadScan(std::int64_t session_id, std::int64_t index);
+  Result<std::vector<PointCloud>> LoadScans(std::int64_t session_id, std::span<const std::int64_t> indices);
+  /// The stored EncodeScan bytes (e.g. to send unchanged to a client).
+  Result<std::vector<std::uint8_t>> LoadScanBlob(std::int64_t session_id, std::int64_t index);
+
+  // ---- alignment
+  /// One transaction: replaces the session's alignment, its keyframes' T_asset_lidar and
+  /// its alignment state/message. kRoot is only accepted for the asset's frame session or
+  /// when the asset has none (the session then becomes it); the frame session only accepts
+  /// kRoot. NOT_FOUND for a keyframe index the session does not have.
+  Status StoreAlignment(std::int64_t session_id, const AlignmentRecord& alignment);
+  Result<AlignmentRecord> LoadAlignment(std::int64_t session_id);  ///< NOT_FOUND if none
+  /// Keyframes of the asset whose stored T_asset_lidar lies within radius_m (metres) of
+  /// p_asset, nearest first. INVALID_ARGUMENT for a non-finite point or radius <= 0.
+  Result<std::vector<NearbyKeyframe>> KeyframesNear(std::int64_t asset_id, const Eigen::Vector3d& p_asset,
+                                                    double radius_m);
+
+  // ---- jobs (state machine: queued -> running -> succeeded | failed | cancelled;
+  //      queued -> cancelled; running -> interrupted (server restart);
+  //      interrupted | failed | cancelled -> queued (RequeueJob))
+  /// kind: ValidateArchiveName rules. NOT_FOUND if the session does not exist.
+  Result<std::int64_t> CreateJob(const std::string& kind, std::int64_t session_id, const std::string& params);
+  Result<JobRecord> GetJob(std::int64_t job_id);
+  Result<std::vector<JobRecord>> ListJobs(const JobFilter& filter = {});  ///< by id
+  /// queued -> running (sets started_at); FAILED_PRECONDITION from any other state, so of
+  /// two workers racing for a job exactly one wins.
+  Status StartJob(std::int64_t job_id);
+  /// Running jobs only (FAILED_PRECONDITION otherwise); percent in [0, 100].
+  Status UpdateJobProgress(std::int64_t job_id, const std::string& stage, double percent);
+  /// `state` must be kSucceeded, kFailed or kCancelled; the job queued (cancel only) or
+  /// running. Sets finished_at (and percent = 100 on success).
+  Status FinishJob(std::int64_t job_id, JobState state, const std::string& message);
+  /// interrupted | failed | cancelled -> queued; clears stage, percent, message and times
+  /// except created_at.
+  Status RequeueJob(std::int64_t job_id);
+  /// Every running job becomes interrupted (message says so; finished_at set). Call once
+  /// at server start, before workers run. Returns how many.
+  Result<size_t> MarkRunningJobsInterrupted();
+
+  // ---- uploads
+  /// `upload.id`, asset_name, total_bytes and sha256_hex are used; the rest is reset
+  /// (received 0, state open). ALREADY_EXISTS if the id is taken.
+  Status CreateUpload(const UploadRecord& upload);
+  Result<UploadRecord> GetUpload(const std::string& upload_id);
+  Result<std::vector<UploadRecord>> ListUploads(std::optional<UploadState> state = {});  ///< by created_at
+  /// Open uploads only; received_bytes <= total_bytes.
+  Status UpdateUploadReceived(const std::string& upload_id, std::uint64_t received_bytes);
+  /// open -> committed (requires received == total) or aborted; FAILED_PRECONDITION else.
+  Status SetUploadState(const std::string& upload_id, UploadState state);
+
+  // ---- size, integrity
+  /// Bytes on disk: the database file plus its WAL.
+  Result<std::uint64_t> SizeBytes();
+  /// Current blob bytes of a session, counted now: its trajectory, calibration, keyframe
+  /// and scan blobs (= SessionRecord::bytes until an alignment changes the keyframe
+  /// poses) plus its stored alignment's blobs.
+  Result<std::int64_t> SessionBytes(std::int64_t session_id);
+  /// PRAGMA integrity_check and foreign_key_check; DATA_LOSS listing the first problems.
+  Status CheckIntegrity();
+
+  struct Impl;  ///< opaque; defined in storage/archive_impl.h (internal to vlma_storage)
+
+ private:
+  explicit Archive(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace vlma

@@ -1,0 +1,60 @@
+#pragma once
+/// Binary forms of the value types the archive stores as blobs (little endian; each starts
+/// with a 4-byte magic naming its kind and version, e.g. "VTJ1").
+///
+/// Poses are 7 doubles tx ty tz qx qy qz qw (metres; unit quaternion with qw >= 0): the
+/// translation round-trips bit-exactly, the rotation matrix to ~1e-15 (quaternion
+/// conversion). Timestamps are int64 ns and round-trip exactly.
+/// Decoders return DATA_LOSS naming the blob kind for truncation, a wrong magic, trailing
+/// bytes or invalid content (non-unit quaternion, non-increasing stamps); they never crash.
+/// Encoders expect valid input (the archive validates before encoding).
+/// All functions are pure and thread-safe.
+
+#include <cstdint>
+#include <span>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "align/features.h"
+#include "align/spline.h"
+#include "align/vocabulary.h"
+#include "core/status.h"
+#include "core/types.h"
+#include "io/calibration.h"
+#include "io/trajectory.h"
+
+namespace vlma {
+
+using Blob = std::vector<std::uint8_t>;
+using BlobView = std::span<const std::uint8_t>;
+
+/// 56 bytes, no magic (used inside other blobs and for single-pose columns).
+Blob EncodePose(const Pose& T);
+Result<Pose> DecodePose(BlobView bytes);
+
+/// "VTJ1" | u32 n | n x (i64 stamp, 7 f64 pose): 8 + 64 n bytes.
+Blob EncodeTrajectory(const Trajectory& trajectory);
+Result<Trajectory> DecodeTrajectory(BlobView bytes);
+
+/// "VFT1" | u32 n | n x (f32 x, y, size, angle, response, i32 octave) | n x 32 descriptor bytes.
+Blob EncodeFeatures(const Features& features);
+Result<Features> DecodeFeatures(BlobView bytes);
+
+/// "VBW1" | u32 n | n x (u32 word, f64 weight).
+Blob EncodeBow(const BowVector& bow);
+Result<BowVector> DecodeBow(BlobView bytes);
+
+/// rows x cols float32, column-major, no header (the shape is stored next to it).
+Blob EncodeMatrix(const Eigen::MatrixXf& matrix);
+Result<Eigen::MatrixXf> DecodeMatrix(BlobView bytes, std::int64_t rows, std::int64_t cols);
+
+/// "VCL1" | camera name | model | width, height | fx fy cx cy | 5 distortion | T_lidar_camera.
+Blob EncodeCalibration(const Calibration& calibration);
+Result<Calibration> DecodeCalibration(BlobView bytes);
+
+/// "VSP1" | i64 valid_begin, valid_end | u32 n | n x (i64 knot time, 7 f64 control pose).
+Blob EncodeSplineParameters(const SE3SplineParameters& parameters);
+Result<SE3SplineParameters> DecodeSplineParameters(BlobView bytes);
+
+}  // namespace vlma

@@ -1,0 +1,236 @@
+#include "storage/schema.h"
+
+#include <array>
+#include <string>
+#include <vector>
+
+#include "align/vocabulary.h"
+
+namespace vlma::storage_internal {
+namespace {
+
+constexpr const char* kV1CoreTables = R"sql(
+CREATE TABLE assets (
+  id INTEGER PRIMARY KEY,
+  name TEXT NOT NULL UNIQUE,
+  created_at INTEGER NOT NULL,
+  frame_session_id INTEGER NOT NULL DEFAULT 0,
+  vocabulary BLOB
+);
+CREATE TABLE sessions (
+  id INTEGER PRIMARY KEY,
+  asset_id INTEGER NOT NULL REFERENCES assets(id) ON DELETE CASCADE,
+  name TEXT NOT NULL,
+  meta_asset TEXT NOT NULL DEFAULT '',
+  capture_date TEXT NOT NULL DEFAULT '',
+  camera TEXT NOT NULL DEFAULT '',
+  lidar TEXT NOT NULL DEFAULT '',
+  created_at INTEGER NOT NULL,
+  calibration BLOB,
+  trajectory BLOB NOT NULL,
+  begin_time INTEGER NOT NULL,
+  end_time INTEGER NOT NULL,
+  num_poses INTEGER NOT NULL,
+  num_keyframes INTEGER NOT NULL,
+  num_reference_keyframes INTEGER NOT NULL,
+  num_scans INTEGER NOT NULL,
+  bytes INTEGER NOT NULL,
+  alignment_state INTEGER NOT NULL DEFAULT 0,
+  alignment_message TEXT NOT NULL DEFAULT '',
+  UNIQUE (asset_id, name)
+);
+CREATE TABLE session_extra (
+  session_id INTEGER NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
+  key TEXT NOT NULL,
+  value TEXT NOT NULL,
+  PRIMARY KEY (session_id, key)
+) WITHOUT ROWID;
+CREATE TABLE keyframes (
+  session_id INTEGER NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
+  idx INTEGER NOT NULL,
+  stamp INTEGER NOT NULL,
+  pose BLOB NOT NULL,
+  reference INTEGER NOT NULL,
+  features BLOB,
+  bow BLOB,
+  sc_rows INTEGER,
+  sc_cols INTEGER,
+  sc_ring_key INTEGER,
+  sc_matrix BLOB,
+  thumbnail BLOB,
+  asset_pose BLOB,
+  ax REAL,
+  ay REAL,
+  az REAL,
+  PRIMARY KEY (session_id, idx)
+);
+CREATE TABLE scans (
+  session_id INTEGER NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
+  idx INTEGER NOT NULL,
+  stamp INTEGER NOT NULL,
+  data BLOB NOT NULL,
+  PRIMARY KEY (session_id, idx)
+);
+CREATE TABLE alignments (
+  session_id INTEGER PRIMARY KEY REFERENCES sessions(id) ON DELETE CASCADE,
+  state INTEGER NOT NULL,
+  message TEXT NOT NULL,
+  method TEXT NOT NULL,
+  spline BLOB NOT NULL,
+  samples BLOB NOT NULL,
+  num_relative_poses INTEGER NOT NULL,
+  spline_rmse_m REAL NOT NULL,
+  spline_iterations INTEGER NOT NULL,
+  total_ms REAL NOT NULL,
+  created_at INTEGER NOT NULL
+);
+CREATE TABLE alignment_relative (
+  session_id INTEGER NOT NULL REFERENCES alignments(session_id) ON DELETE CASCADE,
+  row INTEGER NOT NULL,
+  reference_session_id INTEGER NOT NULL,
+  trajectory BLOB NOT NULL,
+  PRIMARY KEY (session_id, row)
+);
+CREATE TABLE alignment_matches (
+  session_id INTEGER NOT NULL REFERENCES alignments(session_id) ON DELETE CASCADE,
+  row INTEGER NOT NULL,
+  reference_session_id INTEGER NOT NULL,
+  target_time INTEGER NOT NULL,
+  reference_time INTEGER NOT NULL,
+  bow_score REAL NOT NULL,
+  lidar_retrieved INTEGER NOT NULL,
+  verify_run INTEGER NOT NULL,
+  verified INTEGER NOT NULL,
+  matches INTEGER NOT NULL,
+  inliers INTEGER NOT NULL,
+  inlier_ratio REAL NOT NULL,
+  lpr_run INTEGER NOT NULL,
+  sc_distance REAL NOT NULL,
+  sc_yaw_deg REAL NOT NULL,
+  lpr_pass INTEGER NOT NULL,
+  registered INTEGER NOT NULL,
+  T_ref_target BLOB NOT NULL,
+  T_frame_target BLOB NOT NULL,
+  reference_index INTEGER NOT NULL,
+  reference_id INTEGER NOT NULL,
+  gicp_iterations INTEGER NOT NULL,
+  fitness_mean REAL NOT NULL,
+  fitness_inlier_ratio REAL NOT NULL,
+  fitness_pass INTEGER NOT NULL,
+  best_for_target INTEGER NOT NULL,
+  filter_inlier INTEGER NOT NULL,
+  verdict TEXT NOT NULL,
+  PRIMARY KEY (session_id, row)
+);
+CREATE TABLE alignment_figures (
+  session_id INTEGER NOT NULL REFERENCES alignments(session_id) ON DELETE CASCADE,
+  key TEXT NOT NULL,
+  value REAL NOT NULL,
+  PRIMARY KEY (session_id, key)
+) WITHOUT ROWID;
+)sql";
+
+constexpr const char* kV2JobsUploads = R"sql(
+CREATE TABLE jobs (
+  id INTEGER PRIMARY KEY,
+  kind TEXT NOT NULL,
+  session_id INTEGER NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
+  params TEXT NOT NULL,
+  state INTEGER NOT NULL,
+  stage TEXT NOT NULL DEFAULT '',
+  percent REAL NOT NULL DEFAULT 0,
+  message TEXT NOT NULL DEFAULT '',
+  created_at INTEGER NOT NULL,
+  started_at INTEGER NOT NULL DEFAULT 0,
+  finished_at INTEGER NOT NULL DEFAULT 0
+);
+CREATE INDEX jobs_state ON jobs(state);
+CREATE INDEX jobs_session ON jobs(session_id);
+CREATE TABLE uploads (
+  id TEXT PRIMARY KEY,
+  asset_name TEXT NOT NULL,
+  total_bytes INTEGER NOT NULL,
+  sha256 TEXT NOT NULL,
+  received_bytes INTEGER NOT NULL DEFAULT 0,
+  created_at INTEGER NOT NULL,
+  state INTEGER NOT NULL
+);
+)sql";
+
+constexpr const char* kV3FingerprintsIndexes = R"sql(
+ALTER TABLE assets ADD COLUMN vocabulary_fingerprint INTEGER NOT NULL DEFAULT 0;
+CREATE INDEX keyframes_ax ON keyframes(ax) WHERE ax IS NOT NULL;
+CREATE INDEX sessions_order ON sessions(asset_id, capture_date, created_at);
+)sql";
+
+/// v3 data step: the fingerprint of every vocabulary stored before the column existed.
+Status FillVocabularyFingerprints(Database& db) {
+  VLMA_ASSIGN_OR_RETURN(Statement select,
+                        db.Prepare("SELECT id, vocabulary FROM assets WHERE vocabulary IS NOT NULL"));
+  VLMA_ASSIGN_OR_RETURN(Statement update, db.Prepare("UPDATE assets SET vocabulary_fingerprint = ? WHERE id = ?"));
+  std::vector<std::pair<std::int64_t, std::uint64_t>> fingerprints;
+  for (;;) {
+    VLMA_ASSIGN_OR_RETURN(const bool row, select.Step());
+    if (!row) break;
+    Result<Vocabulary> vocabulary = Vocabulary::Deserialize(select.BlobView(1));
+    if (!vocabulary.ok()) {
+      return vocabulary.status().WithContext("migration 3: vocabulary of asset " + std::to_string(select.Int(0)));
+    }
+    fingerprints.emplace_back(select.Int(0), vocabulary->fingerprint());
+  }
+  for (const auto& [id, fingerprint] : fingerprints) {
+    VLMA_RETURN_IF_ERROR(update.Bind(1, static_cast<std::int64_t>(fingerprint)).Bind(2, id).Run());
+  }
+  return Status::Ok();
+}
+
+constexpr std::array<Migration, 3> kMigrations = {{
+    {1, "core tables: assets, sessions, keyframes, scans, alignments", kV1CoreTables, nullptr},
+    {2, "jobs and uploads", kV2JobsUploads, nullptr},
+    {3, "vocabulary fingerprints; keyframe position and session order indexes", kV3FingerprintsIndexes,
+     &FillVocabularyFingerprints},
+}};
+
+}  // namespace
+
+Status CheckApplicationId(Database& db, const std::filesystem::path& path) {
+  VLMA_ASSIGN_OR_RETURN(const std::int64_t app_id, db.QueryInt("PRAGMA application_id"));
+  VLMA_ASSIGN_OR_RETURN(const std::int64_t tables, db.QueryInt("SELECT count(*) FROM sqlite_schema"));
+  if (app_id == kApplicationId || (app_id == 0 && tables == 0)) return Status::Ok();
+  return FailedPrecondition("archive '" + path.string() + "' is a SQLite database but not a vlma archive (application_id " +
+                            std::to_string(app_id) + ")");
+}
+
+std::span<const Migration> Migrations() { return kMigrations; }
+int LatestSchemaVersion() { return kMigrations.back().version; }
+
+Status MigrateSchema(Database& db, int target_version, const std::filesystem::path& path) {
+  const int latest = LatestSchemaVersion();
+  const int target = target_version <= 0 ? latest : target_version;
+  if (target > latest) {
+    return InvalidArgument("schema version " + std::to_string(target) + " requested, this build knows " +
+                           std::to_string(latest));
+  }
+  VLMA_ASSIGN_OR_RETURN(Transaction tx, Transaction::Begin(db, Transaction::Kind::kWrite));
+  VLMA_RETURN_IF_ERROR(CheckApplicationId(db, path));
+  VLMA_ASSIGN_OR_RETURN(const std::int64_t current, db.QueryInt("PRAGMA user_version"));
+  if (current > target) {
+    return FailedPrecondition("archive '" + path.string() + "' has schema version " + std::to_string(current) +
+                              ", newer than the version " + std::to_string(target) +
+                              " this build supports; upgrade vlma to open it");
+  }
+  if (current == target) return tx.Commit();
+  if (current == 0) {
+    VLMA_RETURN_IF_ERROR(db.Exec("PRAGMA application_id = " + std::to_string(kApplicationId)));
+  }
+  for (const Migration& m : kMigrations) {
+    if (m.version <= current || m.version > target) continue;
+    const std::string context = "migration " + std::to_string(m.version) + " (" + m.description + ")";
+    VLMA_RETURN_IF_ERROR(db.Exec(m.sql).WithContext(context));
+    if (m.fixup != nullptr) VLMA_RETURN_IF_ERROR(m.fixup(db).WithContext(context));
+  }
+  VLMA_RETURN_IF_ERROR(db.Exec("PRAGMA user_version = " + std::to_string(target)));
+  return tx.Commit();
+}
+
+}  // namespace vlma::storage_internal

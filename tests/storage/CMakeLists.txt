@@ -1,0 +1,6 @@
+# The test opens archive files directly with SQLite too (old layouts, newer versions,
+# damaged blobs), so it links SQLite itself.
+find_package(SQLite3 REQUIRED)
+vlma_add_test(NAME storage_test
+  SOURCES storage_test.cpp scan_codec_test.cpp
+  LIBS vlma_storage vlma_align vlma_io vlma_core SQLite::SQLite3)
