@@ -16,3 +16,13 @@ target_include_directories(vlma_transport PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(vlma_transport
   PUBLIC vlma_core vlma_proto gRPC::grpc++
   PRIVATE gRPC::grpc++_reflection PkgConfig::CPPHTTPLIB)
+
+# vlma_ingest: engine glue of the archive (session -> archive rows, archive -> engine
+# inputs, alignment against every placed session of an asset). No gRPC here.
+find_package(OpenMP REQUIRED)
+add_library(vlma_ingest ingest.cpp)
+target_include_directories(vlma_ingest PUBLIC ${PROJECT_SOURCE_DIR})
+target_include_directories(vlma_ingest SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(vlma_ingest
+  PUBLIC vlma_storage vlma_align vlma_io vlma_core
+  PRIVATE ${OpenCV_LIBS} OpenMP::OpenMP_CXX)
