@@ -6,6 +6,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <optional>
 #include <iomanip>
 #include <iostream>
 #include <map>
@@ -185,13 +186,18 @@ int AlignCommand(int argc, char** argv) {
 }
 
 int EvaluateCommand(int argc, char** argv) {
-  const Args args(argc, argv, {"--json", "-h", "--help", "--no-maps"}, {"--reference", "--target", "--alignment", "--voxel"});
+  const Args args(argc, argv, {"--json", "-h", "--help", "--no-maps"},
+                  {"--reference", "--target", "--alignment", "--voxel", "--reference-trajectory"});
   if (args.has("-h") || args.has("--help")) {
     std::cout << "usage: vlma evaluate --reference REF --target TGT --alignment OUT [--voxel 0.05] [--no-maps] [--json]\n"
+                 "                     [--reference-trajectory FILE.tum]\n"
                  "ATE (rmse, mean, median, max; evo conventions, no extra alignment) of OUT/aligned_trajectory.tum\n"
                  "against the reference-local truth (both sessions need ground_truth.tum), within 5 m of the\n"
                  "reference's true path; ASD/AVD at R = 0.2 m (CloudCompare) and point-to-point error of the\n"
-                 "merged maps. Writes OUT/evaluation.json.\n";
+                 "merged maps. Writes OUT/evaluation.json and OUT/ate_errors.csv (error per pose).\n"
+                 "--reference-trajectory: use this TUM file as the reference's estimate instead of its own\n"
+                 "trajectory.tum (e.g. the reference exported in an asset frame by vlma-server), so a target\n"
+                 "aligned into that frame is evaluated against the reference as placed there.\n";
     return 0;
   }
   if (!args.error().empty()) return BadInput(args.error());
@@ -202,6 +208,11 @@ int EvaluateCommand(int argc, char** argv) {
   if (!ref.ok()) return BadInput(ref.status().message());
   auto tgt = Load(args.get("--target"), "target");
   if (!tgt.ok()) return BadInput(tgt.status().message());
+  if (args.has("--reference-trajectory")) {
+    auto placed = ReadTum(args.get("--reference-trajectory"));
+    if (!placed.ok()) return BadInput(placed.status().message());
+    ref->trajectory = std::move(placed).value();
+  }
   const fs::path dir = args.get("--alignment");
   auto aligned = ReadTum(dir / "aligned_trajectory.tum");
   if (!aligned.ok()) return BadInput(aligned.status().message() + " (was the alignment successful?)");
@@ -260,6 +271,51 @@ int EvaluateCommand(int argc, char** argv) {
   std::ofstream f(dir / "evaluation.json");
   f << json.str();
   if (args.has("--json")) std::cout << json.str();
+  return 0;
+}
+
+}  // namespace vlma::cli
+
+namespace vlma::cli {
+
+int PlotCommand(int argc, char** argv) {
+  const char* usage =
+      "usage: vlma plot --out FIGURE.png [--map MAP.ply] [--title TEXT] [LABEL=]TRAJECTORY.tum ...\n"
+      "Top-down figure of trajectories given in one frame (e.g. an asset's sessions exported with\n"
+      "`vlma export trajectory ID --frame asset`), over an optional map.\n";
+  fs::path out;
+  std::string map_file, title = "top-down view";
+  std::vector<LabelledTrajectory> trajectories;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    if (a == "-h" || a == "--help") {
+      std::cout << usage;
+      return 0;
+    }
+    if (a == "--out" || a == "--map" || a == "--title") {
+      if (i + 1 >= argc) return BadInput("missing value after " + a);
+      const std::string v = argv[++i];
+      if (a == "--out") out = v;
+      else if (a == "--map") map_file = v;
+      else title = v;
+      continue;
+    }
+    if (a.rfind("--", 0) == 0) return BadInput("unknown option '" + a + "'");
+    const size_t eq = a.find('=');
+    const std::string file = eq == std::string::npos ? a : a.substr(eq + 1);
+    auto t = ReadTum(file);
+    if (!t.ok()) return BadInput(t.status().message());
+    trajectories.push_back({eq == std::string::npos ? fs::path(file).stem().string() : a.substr(0, eq), std::move(t).value()});
+  }
+  if (out.empty() || trajectories.empty()) return BadInput(std::string("plot needs --out and at least one trajectory\n") + usage);
+  std::optional<PointCloud> map;
+  if (!map_file.empty()) {
+    auto m = ReadPointCloud(map_file);
+    if (!m.ok()) return BadInput(m.status().message());
+    map = std::move(m).value();
+  }
+  if (auto st = WriteTrajectoriesFigure(out, trajectories, map ? &*map : nullptr, title); !st.ok()) return BadInput(st.message());
+  std::cout << "figure: " << out.string() << "\n";
   return 0;
 }
 

@@ -7,5 +7,7 @@ namespace vlma::cli {
 
 int AlignCommand(int argc, char** argv);
 int EvaluateCommand(int argc, char** argv);
+/// `plot`: top-down figure of trajectories in one frame.
+int PlotCommand(int argc, char** argv);
 
 }  // namespace vlma::cli

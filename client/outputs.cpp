@@ -127,57 +127,103 @@ Status WriteMergedMap(const std::filesystem::path& path, const PointCloud& ref, 
   return WritePly(path, merged, PlyEncoding::kBinaryLittleEndian, &colors);
 }
 
+namespace {
+
+/// A top-down (x right, y up) raster of the given positions' bounds plus a 10 m margin,
+/// 1400 px wide, with a legend strip below.
+class TopDown {
+ public:
+  explicit TopDown(const std::vector<const Trajectory*>& extent) {
+    Eigen::Vector2d lo(1e18, 1e18), hi(-1e18, -1e18);
+    for (const Trajectory* t : extent) {
+      for (const auto& T : t->poses) {
+        lo = lo.cwiseMin(T.translation().head<2>());
+        hi = hi.cwiseMax(T.translation().head<2>());
+      }
+    }
+    if (lo.x() > hi.x()) lo = hi = Eigen::Vector2d::Zero();
+    lo_ = lo - Eigen::Vector2d(10, 10);
+    hi = hi + Eigen::Vector2d(10, 10);
+    const double scale = kWidth / std::max(hi.x() - lo_.x(), 1.0);
+    height_ = std::clamp(static_cast<int>((hi.y() - lo_.y()) * scale), 200, 2400);
+    s_ = std::min(scale, height_ / std::max(hi.y() - lo_.y(), 1.0));
+    img_ = cv::Mat(height_ + 60, kWidth, CV_8UC3, cv::Scalar(255, 255, 255));
+  }
+  cv::Point Px(const Eigen::Vector3d& p) const {
+    return {static_cast<int>((p.x() - lo_.x()) * s_), height_ - static_cast<int>((p.y() - lo_.y()) * s_)};
+  }
+  void Map(const PointCloud& map) {
+    for (size_t i = 0; i < map.size(); i += 3) {
+      const cv::Point q = Px(map.points[i].cast<double>());
+      if (q.x >= 0 && q.y >= 0 && q.x < kWidth && q.y < height_) img_.at<cv::Vec3b>(q) = cv::Vec3b(190, 190, 190);
+    }
+  }
+  void Path(const Trajectory& t, const cv::Scalar& color, int thickness) {
+    for (size_t i = 1; i < t.size(); ++i) {
+      cv::line(img_, Px(t.poses[i - 1].translation()), Px(t.poses[i].translation()), color, thickness, cv::LINE_AA);
+    }
+  }
+  void Dot(const Eigen::Vector3d& p, const cv::Scalar& color) { cv::circle(img_, Px(p), 4, color, 2, cv::LINE_AA); }
+  /// Legend entry `k` (4 per row).
+  void Legend(int k, const cv::Scalar& c, const std::string& text) {
+    const int x = 10 + (k % 4) * 340, y = height_ + 20 + (k / 4) * 20;
+    cv::line(img_, {x, y}, {x + 30, y}, c, 3);
+    cv::putText(img_, text, {x + 36, y + 5}, cv::FONT_HERSHEY_SIMPLEX, 0.5, cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
+  }
+  void Caption(const std::string& text) {
+    cv::putText(img_, text + "; 10 m = " + std::to_string(static_cast<int>(10 * s_)) + " px", {10, height_ + 50},
+                cv::FONT_HERSHEY_SIMPLEX, 0.5, cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
+  }
+  Status Write(const std::filesystem::path& path) const {
+    if (!cv::imwrite(path.string(), img_)) return Internal("cannot write " + path.string());
+    return Status::Ok();
+  }
+
+ private:
+  static constexpr int kWidth = 1400;
+  Eigen::Vector2d lo_;
+  int height_ = 0;
+  double s_ = 1;
+  cv::Mat img_;
+};
+
+}  // namespace
+
 Status WriteAlignmentFigure(const std::filesystem::path& path, const PointCloud& ref_map, const Trajectory& ref,
                             const Trajectory& before, const AlignmentResult& r) {
-  // Bounds over everything drawn.
-  Eigen::Vector2d lo(1e18, 1e18), hi(-1e18, -1e18);
-  auto grow = [&](const Eigen::Vector3d& p) {
-    lo = lo.cwiseMin(p.head<2>());
-    hi = hi.cwiseMax(p.head<2>());
-  };
-  for (const auto& T : ref.poses) grow(T.translation());
-  for (const auto& T : before.poses) grow(T.translation());
-  for (const auto& T : r.aligned.poses) grow(T.translation());
-  const Eigen::Vector2d margin(10, 10);
-  lo -= margin;
-  hi += margin;
-  const int W = 1400;
-  const double scale = W / std::max(hi.x() - lo.x(), 1.0);
-  const int H = std::clamp(static_cast<int>((hi.y() - lo.y()) * scale), 200, 2400);
-  const double s = std::min(scale, H / std::max(hi.y() - lo.y(), 1.0));
-  cv::Mat img(H + 60, W, CV_8UC3, cv::Scalar(255, 255, 255));
-  auto px = [&](const Eigen::Vector3d& p) {
-    return cv::Point(static_cast<int>((p.x() - lo.x()) * s), H - static_cast<int>((p.y() - lo.y()) * s));
-  };
-  for (size_t i = 0; i < ref_map.size(); i += 3) {
-    const cv::Point q = px(ref_map.points[i].cast<double>());
-    if (q.x >= 0 && q.y >= 0 && q.x < W && q.y < H) img.at<cv::Vec3b>(q) = cv::Vec3b(190, 190, 190);
-  }
-  auto draw = [&](const Trajectory& t, const cv::Scalar& color, int thickness) {
-    for (size_t i = 1; i < t.size(); ++i) cv::line(img, px(t.poses[i - 1].translation()), px(t.poses[i].translation()), color, thickness, cv::LINE_AA);
-  };
-  draw(ref, cv::Scalar(60, 160, 60), 2);
-  draw(before, cv::Scalar(80, 80, 220), 1);
-  draw(r.aligned, cv::Scalar(220, 110, 40), 2);
+  TopDown fig({&ref, &before, &r.aligned});
+  fig.Map(ref_map);
+  fig.Path(ref, cv::Scalar(60, 160, 60), 2);
+  fig.Path(before, cv::Scalar(80, 80, 220), 1);
+  fig.Path(r.aligned, cv::Scalar(220, 110, 40), 2);
   for (const auto& m : r.relative) {
-    auto tp = r.aligned.At(m.target_time);
-    if (tp.ok()) cv::circle(img, px(tp->translation()), 4, cv::Scalar(0, 190, 255), 2, cv::LINE_AA);
+    if (auto tp = r.aligned.At(m.target_time); tp.ok()) fig.Dot(tp->translation(), cv::Scalar(0, 190, 255));
   }
-  const int y0 = H + 20;
-  auto legend = [&](int x, const cv::Scalar& c, const std::string& text) {
-    cv::line(img, {x, y0}, {x + 30, y0}, c, 3);
-    cv::putText(img, text, {x + 36, y0 + 5}, cv::FONT_HERSHEY_SIMPLEX, 0.5, cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
-  };
-  legend(10, cv::Scalar(60, 160, 60), "reference trajectory");
-  legend(260, cv::Scalar(80, 80, 220), "target before");
-  legend(460, cv::Scalar(220, 110, 40), "target aligned");
-  legend(680, cv::Scalar(0, 190, 255), "accepted matches");
+  fig.Legend(0, cv::Scalar(60, 160, 60), "reference trajectory");
+  fig.Legend(1, cv::Scalar(80, 80, 220), "target before");
+  fig.Legend(2, cv::Scalar(220, 110, 40), "target aligned");
+  fig.Legend(3, cv::Scalar(0, 190, 255), "accepted matches");
   std::ostringstream info;
-  info << MethodName(r.method) << ": " << StatusName(r.status) << ", " << r.relative.size() << " relative poses; 10 m = "
-       << static_cast<int>(10 * s) << " px";
-  cv::putText(img, info.str(), {10, y0 + 30}, cv::FONT_HERSHEY_SIMPLEX, 0.5, cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
-  if (!cv::imwrite(path.string(), img)) return Internal("cannot write " + path.string());
-  return Status::Ok();
+  info << MethodName(r.method) << ": " << StatusName(r.status) << ", " << r.relative.size() << " relative poses";
+  fig.Caption(info.str());
+  return fig.Write(path);
+}
+
+Status WriteTrajectoriesFigure(const std::filesystem::path& path, const std::vector<LabelledTrajectory>& trajectories,
+                               const PointCloud* map, const std::string& caption) {
+  static const cv::Scalar kColors[] = {{60, 160, 60}, {220, 110, 40}, {80, 80, 220}, {0, 160, 220},
+                                       {160, 60, 160}, {40, 40, 40}, {0, 200, 120}, {200, 0, 120}};
+  std::vector<const Trajectory*> extent;
+  for (const auto& t : trajectories) extent.push_back(&t.trajectory);
+  TopDown fig(extent);
+  if (map) fig.Map(*map);
+  for (size_t i = 0; i < trajectories.size(); ++i) {
+    const cv::Scalar& c = kColors[i % std::size(kColors)];
+    fig.Path(trajectories[i].trajectory, c, 2);
+    fig.Legend(static_cast<int>(i), c, trajectories[i].label);
+  }
+  fig.Caption(caption);
+  return fig.Write(path);
 }
 
 }  // namespace vlma::cli

@@ -4,6 +4,7 @@
 
 #include <filesystem>
 #include <string>
+#include <vector>
 
 #include "align/pipeline.h"
 #include "core/status.h"
@@ -21,6 +22,15 @@ Status WriteMergedMap(const std::filesystem::path& path, const PointCloud& refer
                       const PointCloud& target_map);
 /// Top-down view: reference map and trajectory, target before (raw) and after alignment,
 /// accepted matches.
+struct LabelledTrajectory {
+  std::string label;
+  Trajectory trajectory;
+};
+/// Top-down figure of several trajectories in one frame (e.g. an asset's sessions), with an
+/// optional map underneath (grey) and a caption.
+Status WriteTrajectoriesFigure(const std::filesystem::path& path, const std::vector<LabelledTrajectory>& trajectories,
+                               const PointCloud* map, const std::string& caption);
+
 Status WriteAlignmentFigure(const std::filesystem::path& path, const PointCloud& reference_map,
                             const Trajectory& reference, const Trajectory& target_before,
                             const AlignmentResult& r);

@@ -26,3 +26,24 @@ target_include_directories(vlma_ingest SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(vlma_ingest
   PUBLIC vlma_storage vlma_align vlma_io vlma_core
   PRIVATE ${OpenCV_LIBS} OpenMP::OpenMP_CXX)
+
+# vlma_service: the AlignmentService implementation (assets, resumable uploads with the
+# ustar reader, sessions, the alignment job pool, results / exports / queries) and
+# vlma-server, the executable around it.
+find_package(OpenSSL REQUIRED)
+find_package(ZLIB REQUIRED)
+add_library(vlma_service
+  convert.cpp
+  files.cpp
+  jobs.cpp
+  queries.cpp
+  service.cpp
+  tar.cpp
+  uploads.cpp)
+target_include_directories(vlma_service PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(vlma_service
+  PUBLIC vlma_transport vlma_ingest vlma_storage vlma_align vlma_io vlma_core vlma_proto
+  PRIVATE OpenSSL::Crypto ZLIB::ZLIB)
+
+add_executable(vlma-server main.cpp)
+target_link_libraries(vlma-server PRIVATE vlma_service)

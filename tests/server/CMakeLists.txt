@@ -4,3 +4,6 @@ vlma_add_test(NAME transport_test
     rest_gateway_test.cpp
     transport_test.cpp
   LIBS vlma_transport PkgConfig::CPPHTTPLIB)
+vlma_add_test(NAME service_test
+  SOURCES service_test.cpp
+  LIBS vlma_service vlma_sim vlma_transport vlma_align vlma_io vlma_core PkgConfig::CPPHTTPLIB)
