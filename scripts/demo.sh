@@ -1,37 +1,88 @@
 #!/usr/bin/env bash
-# The main job on an embedded default: set up, then simulate two inspection sessions of the
-# bridge scene and show what was produced. Output goes to ${VLMA_DEMO_DIR:-build/demo}.
+# The main job on an embedded default: set up, start vlma-server on loopback with a fresh
+# archive, simulate three inspection visits of a bridge as a chain (visit 3 overlaps only
+# visit 2), upload them, align each against the whole archive, print the asset history and
+# the ATE of every visit against ground truth, and draw the visits in the asset frame.
+# Output goes to ${VLMA_DEMO_DIR:-build/demo}.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
 BUILD_DIR=${VLMA_BUILD_DIR:-build}
+BIN="$BUILD_DIR/bin"
 OUT=${VLMA_DEMO_DIR:-$BUILD_DIR/demo}
-DURATION=${VLMA_DEMO_DURATION:-40}
+DURATION=${VLMA_DEMO_DURATION:-30}
 rm -rf "$OUT"
+mkdir -p "$OUT"
+
 echo
-echo "== simulating 2 sessions of the bridge scene (${DURATION} s each, second one walked in reverse)"
-"$BUILD_DIR/bin/vlma-sim" --scene bridge --seed 42 --sessions 2 --duration "$DURATION" \
-  --route same,reverse --drift 1 --changes some --out "$OUT/sim"
+echo "== simulating 3 visits of the bridge scene (${DURATION} s each; visit k overlaps only k-1 and k+1)"
+"$BIN/vlma-sim" --scene bridge --seed 42 --sessions 3 --duration "$DURATION" --chain --drift 1 \
+  --changes some --out "$OUT/sim"
+
 echo
-for s in "$OUT"/sim/session_*; do
-  n_img=$(find "$s/images" -type f | wc -l)
-  n_scan=$(find "$s/scans" -type f | wc -l)
-  size=$(du -sh "$s" | cut -f1)
-  echo "$(basename "$s"): $n_scan scans, $n_img images, $(wc -l < "$s/trajectory.tum") trajectory lines, $size on disk"
-  echo "  files: $(cd "$s" && ls | tr '\n' ' ')"
+echo "== starting vlma-server (archive in $OUT/data, loopback, ephemeral ports)"
+"$BIN/vlma-server" --data-dir "$OUT/data" --grpc 127.0.0.1:0 --http 127.0.0.1:0 > "$OUT/server.log" 2>&1 &
+SERVER_PID=$!
+trap 'kill $SERVER_PID 2>/dev/null || true; wait $SERVER_PID 2>/dev/null || true' EXIT
+for _ in $(seq 100); do
+  grep -q "listening" "$OUT/server.log" 2>/dev/null && break
+  sleep 0.1
 done
-echo "scenario: $OUT/sim/scenario.json"
-if [ -x "$BUILD_DIR/bin/vlma" ]; then
-  echo
-  echo "== aligning session_1 (target) to session_0 (reference)"
-  set +e
-  "$BUILD_DIR/bin/vlma" align --reference "$OUT/sim/session_0" --target "$OUT/sim/session_1" --out "$OUT/align"
-  status=$?
-  set -e
-  if [ $status -eq 0 ]; then
-    "$BUILD_DIR/bin/vlma" evaluate --reference "$OUT/sim/session_0" --target "$OUT/sim/session_1" --alignment "$OUT/align"
-    echo "figure: $OUT/align/alignment.png"
-  else
-    echo "alignment ended with status $status"
-  fi
-fi
+LINE=$(grep -m1 "listening" "$OUT/server.log") || { cat "$OUT/server.log"; exit 1; }
+GRPC=$(sed -E 's/.*grpc=([^ ]+).*/\1/' <<< "$LINE")
+HTTP=$(sed -E 's/.*http=([^ ]+).*/\1/' <<< "$LINE")
+echo "$LINE"
+export VLMA_SERVER=$GRPC
+VLMA="$BIN/vlma"
+
+echo
+echo "== uploading the visits to asset 'bridge'"
+"$VLMA" create-asset bridge
+IDS=()
+for k in 0 1 2; do
+  json=$("$VLMA" --json upload "$OUT/sim/session_$k" --asset bridge --name "visit-$k")
+  id=$(python3 -c 'import json,sys
+def find(o):
+    if isinstance(o, dict):
+        if "sessionId" in o: return o["sessionId"]
+        for v in o.values():
+            r = find(v)
+            if r is not None: return r
+print(find(json.load(sys.stdin)))' <<< "$json")
+  echo "visit-$k -> session $id"
+  IDS+=("$id")
+done
+
+echo
+echo "== aligning visits 2 and 3 against the whole archive of the asset"
+"$VLMA" align "${IDS[1]}"
+"$VLMA" align "${IDS[2]}"
+
+echo
+echo "== asset history"
+"$VLMA" history --asset bridge
+
+echo
+echo "== accuracy against ground truth (visit k in the asset frame vs where visit k-1, as placed, puts it)"
+for k in 0 1 2; do
+  "$VLMA" export trajectory "${IDS[$k]}" --frame asset --out "$OUT/visit-$k.asset.tum" > /dev/null
+done
+for k in 1 2; do
+  prev=$((k - 1))
+  mkdir -p "$OUT/eval-$k"
+  cp "$OUT/visit-$k.asset.tum" "$OUT/eval-$k/aligned_trajectory.tum"
+  echo "visit-$k vs visit-$prev:"
+  "$VLMA" evaluate --reference "$OUT/sim/session_$prev" --target "$OUT/sim/session_$k" \
+    --reference-trajectory "$OUT/visit-$prev.asset.tum" --alignment "$OUT/eval-$k" --no-maps | sed 's/^/  /'
+done
+
+echo
+echo "== who saw the start of visit 3? (REST: GET /v1/assets/bridge/observations)"
+read -r X Y Z < <(awk '!/^#/ && NF { print $2, $3, $4; exit }' "$OUT/visit-2.asset.tum")
+"$VLMA" history --asset bridge --at "$X,$Y,$Z" --radius 5
+curl -s "http://$HTTP/v1/assets/bridge/history" > "$OUT/history.json"
+echo "REST history: $OUT/history.json ($(wc -c < "$OUT/history.json") bytes)"
+
+"$VLMA" plot --out "$OUT/asset.png" --title "asset 'bridge': 3 visits in the asset frame" \
+  "visit-0 (root)=$OUT/visit-0.asset.tum" "visit-1=$OUT/visit-1.asset.tum" "visit-2=$OUT/visit-2.asset.tum"
+echo "archive: $(du -sh "$OUT/data" | cut -f1) in $OUT/data"
