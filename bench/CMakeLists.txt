@@ -13,3 +13,9 @@ target_link_libraries(registration_bench PRIVATE vlma_align vlma_io vlma_core ${
 # an Eigen::Vector3f); it comes from PCL's headers, not ours, and only after inlining, which
 # the SYSTEM include does not silence.
 target_compile_options(registration_bench PRIVATE -Wno-array-bounds)
+
+# Cuts a registration pair (two 2R+1-scan aggregates around truly matching times, plus the
+# ground-truth transform) from two simulated sessions, for registration_bench --source/--target
+# (used by bench/paper_tables.sh). No PCL.
+add_executable(dump_aggregate dump_aggregate.cpp)
+target_link_libraries(dump_aggregate PRIVATE vlma_align vlma_io vlma_core)

@@ -4,10 +4,15 @@
 ///
 ///   registration_bench [--data DIR] [--voxel 0.15] [--repeat N] [--max-corr 1.0]
 ///                      [--max-iter 50] [--neighbors 10]
+///                      [--source FILE --target FILE --truth FILE] [--guess "x y z roll pitch yaw"
+///                      | --guess-file FILE] [--label NAME] [--json FILE]
 ///
 /// DIR (default: $VLMA_REAL_DATA) must hold gicp_pair/{source,target}.ply and
 /// gicp_pair/T_target_source.txt; without it a synthetic scene with a known transform is
-/// used. Times are wall-clock medians over N runs and include everything each library needs
+/// used. --source/--target (any cloud format io/ reads) with --truth (4x4 T_target_source)
+/// take two clouds instead, e.g. the aggregates bench/dump_aggregate cuts from simulated
+/// sessions. The guess defaults to the identity; --guess takes metres and degrees,
+/// --guess-file a 4x4 matrix. --json writes the table as JSON. Times are wall-clock medians over N runs and include everything each library needs
 /// from the downsampled clouds to the pose: KD-trees, covariances, iterations.
 
 #include <algorithm>
@@ -18,7 +23,9 @@
 #include <filesystem>
 #include <fstream>
 #include <functional>
+#include <iomanip>
 #include <iostream>
+#include <sstream>
 #include <string>
 #include <vector>
 
@@ -45,6 +52,11 @@ struct Args {
   double max_corr = 1.0;
   int max_iter = 50;
   int neighbors = vlma::GicpOptions{}.num_neighbors;
+  std::string source, target, truth;  // two clouds + true T_target_source (4x4 file)
+  std::string guess;                   // "x y z roll pitch yaw" (m, deg)
+  std::string guess_file;              // 4x4
+  std::string label;
+  std::string json;
 };
 
 struct Input {
@@ -78,9 +90,20 @@ void Fit(const Input& input, const Pose& T_target_source, Outcome* out) {
   }
 }
 
+std::string JsonEscape(const std::string& s) {
+  std::string out;
+  for (const char c : s) {
+    if (c == '"' || c == '\\') out += '\\';
+    out += c;
+  }
+  return out;
+}
+
 void Usage() {
   std::cerr << "usage: registration_bench [--data DIR] [--voxel M] [--repeat N] [--max-corr M]"
-               " [--max-iter N] [--neighbors K]\n";
+               " [--max-iter N] [--neighbors K]\n"
+               "         [--source FILE --target FILE --truth FILE] [--guess \"x y z roll pitch yaw\""
+               " | --guess-file FILE] [--label NAME] [--json FILE]\n";
 }
 
 bool ParseArgs(int argc, char** argv, Args* args) {
@@ -100,6 +123,13 @@ bool ParseArgs(int argc, char** argv, Args* args) {
       else if (flag == "--max-corr") args->max_corr = std::stod(value);
       else if (flag == "--max-iter") args->max_iter = std::stoi(value);
       else if (flag == "--neighbors") args->neighbors = std::stoi(value);
+      else if (flag == "--source") args->source = value;
+      else if (flag == "--target") args->target = value;
+      else if (flag == "--truth") args->truth = value;
+      else if (flag == "--guess") args->guess = value;
+      else if (flag == "--guess-file") args->guess_file = value;
+      else if (flag == "--label") args->label = value;
+      else if (flag == "--json") args->json = value;
       else {
         std::cerr << "unknown flag " << flag << "\n";
         return false;
@@ -111,6 +141,14 @@ bool ParseArgs(int argc, char** argv, Args* args) {
   }
   if (args->repeat < 1 || !(args->voxel > 0.0)) {
     std::cerr << "--repeat must be >= 1 and --voxel > 0\n";
+    return false;
+  }
+  if (args->source.empty() != args->target.empty() || args->source.empty() != args->truth.empty()) {
+    std::cerr << "--source, --target and --truth go together\n";
+    return false;
+  }
+  if (!args->guess.empty() && !args->guess_file.empty()) {
+    std::cerr << "give --guess or --guess-file, not both\n";
     return false;
   }
   return true;
@@ -128,7 +166,26 @@ bool ReadMatrix4(const std::filesystem::path& path, Pose* T) {
 
 vlma::Status LoadInput(const Args& args, Input* input) {
   PointCloud target, source;
-  if (!args.data.empty()) {
+  if (!args.guess_file.empty() && !ReadMatrix4(args.guess_file, &input->guess)) {
+    return vlma::DataLoss("cannot read 4x4 matrix from " + args.guess_file);
+  }
+  if (!args.guess.empty()) {
+    std::istringstream in(args.guess);
+    double v[6];
+    for (double& x : v) {
+      if (!(in >> x)) return vlma::InvalidArgument("--guess wants \"x y z roll pitch yaw\" (m, deg)");
+    }
+    const double d = M_PI / 180.0;
+    input->guess = vlma::MakePose(Eigen::Vector3d(v[0], v[1], v[2]), v[3] * d, v[4] * d, v[5] * d);
+  }
+  if (!args.source.empty()) {
+    VLMA_ASSIGN_OR_RETURN(target, vlma::ReadPointCloud(args.target));
+    VLMA_ASSIGN_OR_RETURN(source, vlma::ReadPointCloud(args.source));
+    if (!ReadMatrix4(args.truth, &input->reference)) {
+      return vlma::DataLoss("cannot read 4x4 matrix from " + args.truth);
+    }
+    input->name = args.label.empty() ? "source " + args.source + ", target " + args.target : args.label;
+  } else if (!args.data.empty()) {
     const std::filesystem::path dir = std::filesystem::path(args.data) / "gicp_pair";
     VLMA_ASSIGN_OR_RETURN(target, vlma::ReadPly(dir / "target.ply"));
     VLMA_ASSIGN_OR_RETURN(source, vlma::ReadPly(dir / "source.ply"));
@@ -289,10 +346,13 @@ int main(int argc, char** argv) {
   std::printf("OMP_WAIT_POLICY=%s (passive avoids spin-wait stalls when other processes "
               "load the cores)\n",
               wait_policy != nullptr ? wait_policy : "(unset: libgomp default)");
-  std::printf("reference: %.3f m, %.3f deg; guess: identity; max corr %.2f m, max iter %d, "
-              "k %d, repeat %d\n\n",
+  const Pose guess_error = input.reference.inverse() * input.guess;
+  std::printf("reference: %.3f m, %.3f deg; guess: %s (off by %.3f m, %.3f deg); max corr %.2f m, "
+              "max iter %d, k %d, repeat %d\n\n",
               vlma::TranslationNorm(input.reference), vlma::RotationAngleDeg(input.reference),
-              args.max_corr, args.max_iter, args.neighbors, args.repeat);
+              input.guess.isApprox(Pose::Identity()) ? "identity" : "given",
+              vlma::TranslationNorm(guess_error), vlma::RotationAngleDeg(guess_error), args.max_corr,
+              args.max_iter, args.neighbors, args.repeat);
 
   const Outcome pcl = RunPcl(input, args);
   const Outcome vlma1 = RunVlma(input, args, 1);
@@ -317,5 +377,33 @@ int main(int argc, char** argv) {
               vlma::RotationAngleDeg(diff));
   PrintBreakdown(input, args, 1);
   PrintBreakdown(input, args, 2);
+  if (!args.json.empty()) {
+    std::ofstream j(args.json);
+    j << std::setprecision(10) << "{\"data\": \"" << JsonEscape(input.name) << "\", \"voxel_m\": " << args.voxel
+      << ", \"raw_target_points\": " << input.raw_target << ", \"raw_source_points\": " << input.raw_source
+      << ", \"target_points\": " << input.target.size() << ", \"source_points\": " << input.source.size()
+      << ", \"true_translation_m\": " << vlma::TranslationNorm(input.reference)
+      << ", \"true_rotation_deg\": " << vlma::RotationAngleDeg(input.reference)
+      << ", \"guess_translation_error_m\": " << vlma::TranslationNorm(guess_error)
+      << ", \"guess_rotation_error_deg\": " << vlma::RotationAngleDeg(guess_error) << ", \"max_corr_m\": "
+      << args.max_corr << ", \"max_iter\": " << args.max_iter << ", \"neighbors\": " << args.neighbors
+      << ", \"repeat\": " << args.repeat << ",\n \"methods\": [";
+    bool first = true;
+    for (const Outcome* o : {&pcl, &vlma1, &vlma2}) {
+      j << (first ? "\n  " : ",\n  ") << "{\"name\": \"" << o->name << "\", \"median_ms\": " << o->median_ms
+        << ", \"min_ms\": " << o->min_ms << ", \"iterations\": " << o->iterations
+        << ", \"converged\": " << (o->converged ? "true" : "false")
+        << ", \"translation_error_m\": " << o->translation_error_m
+        << ", \"rotation_error_deg\": " << o->rotation_error_deg << ", \"fit_mean_m\": " << o->fit_mean_m
+        << ", \"fit_inliers\": " << o->fit_inliers << "}";
+      first = false;
+    }
+    j << "],\n \"reference_fit_mean_m\": " << reference.fit_mean_m << ", \"reference_fit_inliers\": "
+      << reference.fit_inliers << "}\n";
+    if (!j) {
+      std::cerr << "registration_bench: cannot write " << args.json << "\n";
+      return 1;
+    }
+  }
   return 0;
 }
