@@ -4,10 +4,12 @@
 #include <atomic>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <list>
 #include <map>
 #include <memory>
 #include <mutex>
+#include <numeric>
 #include <tuple>
 
 #include "align/image_database.h"
@@ -71,6 +73,8 @@ class AggregateStore {
 
   AggregateStore(ScanCache& cache, const AggregateOptions& base, size_t capacity)
       : cache_(cache), base_(base), capacity_(std::max<size_t>(1, capacity)) {}
+
+  const Session& session() const { return cache_.session(); }
 
   /// Index of the scan nearest to t (sessions keep scans sorted by stamp).
   size_t NearestScan(TimeNs t) const {
@@ -138,16 +142,43 @@ struct Registered {
   Pose T_ref_target = Pose::Identity();
   int iterations = 0;
   double fitness_mean = 0, fitness_inlier_ratio = 0;
+  DepthGuess depth;  ///< the lidar-depth guess, when one was tried
+  double guess_correction_m = 0;  ///< |translation of registered T_Li_Lj - of the initial guess|
 };
+
+/// The camera at time t in the frame of an aggregate (its middle scan's lidar frame):
+/// T_middle_camera = inv(T_world_middle) * T_world_lidar(t) * T_lidar_camera.
+Pose CameraInAggregate(const Session& s, const Aggregate& a, TimeNs t) {
+  auto T_world_lidar = s.trajectory.At(t);
+  const Pose T_middle_lidar = T_world_lidar.ok() ? a.T_world_middle.inverse() * *T_world_lidar : Pose::Identity();
+  return T_middle_lidar * s.calibration->T_lidar_camera;
+}
+
+/// The lidar-depth translation of a visually verified candidate (rotation_guess: the
+/// cameras' rotation in lidar frames), in the aggregates' middle-scan frames.
+DepthGuess GuessFromDepth(const AggregateStore& ref_store, const Aggregate& ref, const AggregateStore& tgt_store,
+                          const Aggregate& tgt, const MatchCandidate& c, const Pose& rotation_guess,
+                          const PipelineOptions& o) {
+  const Session& rs = ref_store.session();
+  const Session& ts = tgt_store.session();
+  if (!rs.calibration || !ts.calibration) return {};
+  const auto& cam = rs.calibration->camera;
+  auto g = GuessTranslationFromDepth(rotation_guess, ref.cloud, CameraInAggregate(rs, ref, c.reference_time),
+                                     c.inliers_ref_xy, tgt.cloud, CameraInAggregate(ts, tgt, c.target_time),
+                                     c.inliers_target_xy, 0.5 * (cam.fx + cam.fy), o.depth);
+  return g.ok() ? *g : DepthGuess{};
+}
 
 /// GICP of the aggregates around the two times in their middle-scan frames, coarse (0.4 m
 /// voxels, wide pairing) then fine; T_Lref_Ltarget_guess is what the earlier stages know
-/// about the relative pose of the two sensors. Returns T_ref_target (world to world):
+/// about the relative pose of the two sensors (rotation; a visually verified candidate's
+/// translation comes from lidar depth at its inlier features when they agree, and then the
+/// coarse stage is skipped). Returns T_ref_target (world to world):
 /// T_WR_WT = T_WR_Li * T_Li_Lj * inv(T_WT_Lj)  (eq. 4.5 / 4.6 with the refined T_Li_Lj).
-Registered Register(AggregateStore& ref_store, AggregateStore& tgt_store, TimeNs t_ref, TimeNs t_tgt,
+Registered Register(AggregateStore& ref_store, AggregateStore& tgt_store, const MatchCandidate& c,
                     const Pose& T_Lref_Ltarget_guess, const PipelineOptions& o) {
   Registered r;
-  const size_t i = ref_store.NearestScan(t_ref), j = tgt_store.NearestScan(t_tgt);
+  const size_t i = ref_store.NearestScan(c.reference_time), j = tgt_store.NearestScan(c.target_time);
   const int R = o.aggregate.radius;
   auto ref = ref_store.Get(i, R);
   auto tgt = tgt_store.Get(j, R);
@@ -155,18 +186,29 @@ Registered Register(AggregateStore& ref_store, AggregateStore& tgt_store, TimeNs
   GicpOptions g = o.gicp;
   g.num_threads = 1;
   Pose T_li_lj = T_Lref_Ltarget_guess;
-  if (ref->Coarse() && tgt->Coarse()) {
+  T_li_lj.translation().setZero();  // eq. 4.5: the sensors coincide unless lidar depth says otherwise
+  bool coarse = true;
+  if (o.depth_guess && !c.inliers_ref_xy.empty()) {
+    r.depth = GuessFromDepth(ref_store, ref->aggregate, tgt_store, tgt->aggregate, c, T_Lref_Ltarget_guess, o);
+    if (r.depth.ok) {
+      T_li_lj = r.depth.T_A_B;
+      coarse = !o.depth_guess_skips_coarse;
+    }
+  }
+  const Eigen::Vector3d t_guess = T_li_lj.translation();
+  if (coarse && ref->Coarse() && tgt->Coarse()) {
     GicpOptions gc = g;
     gc.max_correspondence_distance = 4.0;
     gc.max_iterations = 30;
-    auto c = AlignGicp(*ref->Coarse(), *tgt->Coarse(), T_li_lj, gc);
-    if (c.ok()) T_li_lj = c->T_target_source;
+    auto cr = AlignGicp(*ref->Coarse(), *tgt->Coarse(), T_li_lj, gc);
+    if (cr.ok()) T_li_lj = cr->T_target_source;
   }
   const GicpCloud* source = o.coarse_registration_source && tgt->Coarse() ? tgt->Coarse() : tgt->Fine();
   if (!source) return r;
   auto fine = AlignGicp(*ref->Fine(), *source, T_li_lj, g);
   if (!fine.ok()) return r;
   T_li_lj = fine->T_target_source;
+  r.guess_correction_m = (T_li_lj.translation() - t_guess).norm();
   r.T_ref_target = ref->aggregate.T_world_middle * T_li_lj * tgt->aggregate.T_world_middle.inverse();
   r.iterations = fine->iterations;
   // Fitness on larger aggregates (paper: 2R) so a locally consistent but wrong fit fails.
@@ -187,6 +229,19 @@ Pose LidarRotationFromCameras(const Pose& T_cref_ctgt, const Calibration& ref, c
   Pose T = ref.T_lidar_camera * T_cref_ctgt * tgt.T_lidar_camera.inverse();
   T.translation().setZero();
   return T;
+}
+
+/// The verified inliers' normalised coordinates, for the depth guess at registration.
+void KeepInlierCoordinates(const VerificationResult& v, const Features& ref, const CameraIntrinsics& ref_camera,
+                           const Features& tgt, const CameraIntrinsics& tgt_camera, MatchCandidate& c) {
+  c.inliers_ref_xy.reserve(v.inliers.size());
+  c.inliers_target_xy.reserve(v.inliers.size());
+  for (const FeatureMatch& m : v.inliers) {
+    const Keypoint& a = ref.keypoints[m.index_a];
+    const Keypoint& b = tgt.keypoints[m.index_b];
+    c.inliers_ref_xy.push_back(ref_camera.PixelToNormalized({a.x, a.y}));
+    c.inliers_target_xy.push_back(tgt_camera.PixelToNormalized({b.x, b.y}));
+  }
 }
 
 Pose YawPose(double yaw) { return MakePose(Eigen::Vector3d::Zero(), 0.0, 0.0, yaw); }
@@ -239,6 +294,7 @@ Status PipelineOptions::Validate() const {
   VLMA_RETURN_IF_ERROR(aggregate.Validate().WithContext("aggregate"));
   VLMA_RETURN_IF_ERROR(scancontext.Validate().WithContext("scancontext"));
   VLMA_RETURN_IF_ERROR(gicp.Validate().WithContext("gicp"));
+  VLMA_RETURN_IF_ERROR(depth.Validate().WithContext("depth"));
   VLMA_RETURN_IF_ERROR(filter.Validate().WithContext("filter"));
   VLMA_RETURN_IF_ERROR(spline.Validate().WithContext("spline"));
   if (vpr_candidates < 1 || vpr_candidates > 20) return InvalidArgument("vpr_candidates must be in [1, 20]");
@@ -449,6 +505,8 @@ Status VisualCandidates(std::span<const ReferenceSession> refs, const Session& t
       if (c.verified) {
         // T_a_b with a = reference camera, b = target camera: keep the rotation for the guess.
         c.T_ref_target = LidarRotationFromCameras(v->T_a_b, *ref.session->calibration, *tgt.calibration);
+        if (o.depth_guess) KeepInlierCoordinates(*v, ref_image.features, ref.session->calibration->camera,
+                                                 tgt_index.images[pairs[i].first].features, tgt.calibration->camera, c);
         ++passed;
       }
     }
@@ -557,6 +615,14 @@ struct StageClock {
 };
 
 /// LPR check and registration of the candidates `todo` of reference r (all in its context).
+/// The fitness check; stricter for candidates without visual support.
+bool PassesFitness(const Registered& r, const MatchCandidate& c, const PipelineOptions& o) {
+  const bool lidar_only = c.lidar_retrieved && !c.verified;
+  const double max_mean = lidar_only ? o.lidar_only_max_mean : o.fitness_max_mean;
+  const double min_ratio = lidar_only ? o.lidar_only_min_inlier_ratio : o.fitness_min_inlier_ratio;
+  return r.ok && r.fitness_mean <= max_mean && r.fitness_inlier_ratio >= min_ratio;
+}
+
 void CheckAndRegister(const ReferenceSession& ref, SessionContext& ref_ctx, SessionContext& tgt_ctx,
                       std::vector<size_t> todo, bool lpr, const PipelineOptions& o, AlignmentResult& res,
                       StageClock& lpr_clock, StageClock& reg_clock, const std::function<void(size_t)>& on_done) {
@@ -587,17 +653,30 @@ void CheckAndRegister(const ReferenceSession& ref, SessionContext& ref_ctx, Sess
     Pose guess = Pose::Identity();
     if (c.verify_run && c.verified) guess = c.T_ref_target;  // camera rotation, in lidar frames
     else if (c.lpr_run) guess = YawPose(c.sc_yaw_deg * M_PI / 180.0);
-    const Registered r = Register(ref_ctx.store, tgt_ctx.store, c.reference_time, c.target_time, guess, o);
+    Registered r = Register(ref_ctx.store, tgt_ctx.store, c, guess, o);
+    if (r.depth.ok && !PassesFitness(r, c, o)) {
+      // A misleading depth guess (say, matches on a repeated element) must not cost the
+      // candidate: register again the paper's way, coarse stage from zero translation.
+      PipelineOptions without = o;
+      without.depth_guess = false;
+      const DepthGuess tried = r.depth;
+      r = Register(ref_ctx.store, tgt_ctx.store, c, guess, without);
+      r.depth = tried;
+      r.depth.ok = false;
+    }
+    c.depth_votes = r.depth.votes;
+    c.depth_agreeing = r.depth.agreeing;
+    c.depth_guess = r.depth.ok;
+    c.guess_correction_m = r.guess_correction_m;
+    c.inliers_ref_xy = {};
+    c.inliers_target_xy = {};
     c.registered = r.ok;
     c.T_ref_target = r.T_ref_target;
     c.T_frame_target = ref.T_frame_ref.Evaluate(c.reference_time) * r.T_ref_target;
     c.gicp_iterations = r.iterations;
     c.fitness_mean = r.fitness_mean;
     c.fitness_inlier_ratio = r.fitness_inlier_ratio;
-    const bool lidar_only = c.lidar_retrieved && !c.verified;
-    const double max_mean = lidar_only ? o.lidar_only_max_mean : o.fitness_max_mean;
-    const double min_ratio = lidar_only ? o.lidar_only_min_inlier_ratio : o.fitness_min_inlier_ratio;
-    c.fitness_pass = r.ok && r.fitness_mean <= max_mean && r.fitness_inlier_ratio >= min_ratio;
+    c.fitness_pass = PassesFitness(r, c, o);
     on_done(1);
   }
   for (size_t i : todo) reg_clock.out += res.candidates[i].fitness_pass;
@@ -617,41 +696,58 @@ void AssignVerdicts(AlignmentResult& res) {
   }
 }
 
-/// The naive baseline: GICP of the two whole maps from the identity.
+/// The naive baseline: GICP of the two whole maps (0.3 m voxels) from the identity, then the
+/// fitness check of the whole target map. No false alignments here either: a GICP that
+/// finds no correspondences under the identity, or a fit that fails the check, is
+/// no_overlap (the candidate row keeps the rejected transform and its figures).
 Result<AlignmentResult> WholeMapGicp(const Session& ref, const Session& tgt, const PipelineOptions& o) {
   const auto t_start = Clock::now();
   AlignmentResult res;
   res.method = o.method;
   SessionContext rc(ref, o), tc(tgt, o);
   std::vector<size_t> all_r(ref.scans.size()), all_t(tgt.scans.size());
-  for (size_t i = 0; i < all_r.size(); ++i) all_r[i] = i;
-  for (size_t i = 0; i < all_t.size(); ++i) all_t[i] = i;
+  std::iota(all_r.begin(), all_r.end(), size_t{0});
+  std::iota(all_t.begin(), all_t.end(), size_t{0});
   auto map_r = BuildMap(rc.cache, all_r, 0.3);
   auto map_t = BuildMap(tc.cache, all_t, 0.3);
   if (!map_r.ok()) return map_r.status();
   if (!map_t.ok()) return map_t.status();
   GicpOptions g = o.gicp;
   g.num_threads = o.num_threads;
-  auto fit = AlignGicp(*map_r, *map_t, Pose::Identity(), g);
-  if (!fit.ok()) return fit.status();
-  const KdTree tree(map_r->points);
-  auto fr = EvaluateFitness(tree, *map_t, fit->T_target_source, o.fitness_max_distance, o.num_threads);
   MatchCandidate c;
-  c.registered = true;
-  c.T_ref_target = c.T_frame_target = fit->T_target_source;
-  c.gicp_iterations = fit->iterations;
-  if (fr.ok()) {
-    c.fitness_mean = fr->mean_distance;
-    c.fitness_inlier_ratio = fr->inlier_ratio;
+  auto fit = AlignGicp(*map_r, *map_t, Pose::Identity(), g);
+  if (fit.ok()) {
+    const KdTree tree(map_r->points);
+    auto fr = EvaluateFitness(tree, *map_t, fit->T_target_source, o.fitness_max_distance, o.num_threads);
+    c.registered = true;
+    c.T_ref_target = c.T_frame_target = fit->T_target_source;
+    c.gicp_iterations = fit->iterations;
+    if (fr.ok()) {
+      c.fitness_mean = fr->mean_distance;
+      c.fitness_inlier_ratio = fr->inlier_ratio;
+    }
+    c.fitness_pass = fr.ok() && fr->mean_distance <= o.fitness_max_mean && fr->inlier_ratio >= o.fitness_min_inlier_ratio;
+    c.verdict = c.fitness_pass ? "accepted" : "fitness";
+  } else if (fit.status().code() == StatusCode::kFailedPrecondition) {
+    c.verdict = "register";  // no correspondences under the identity: the maps do not overlap
+  } else {
+    return fit.status();
   }
-  c.fitness_pass = fr.ok() && fr->mean_distance <= o.fitness_max_mean && fr->inlier_ratio >= o.fitness_min_inlier_ratio;
-  c.verdict = c.fitness_pass ? "accepted" : "fitness";
   res.candidates.push_back(c);
   res.stages.push_back({"register", 1, c.fitness_pass ? 1u : 0u, MsSince(t_start)});
-  res.spline = SE3Spline::Constant(c.T_ref_target, tgt.trajectory.begin_time(), tgt.trajectory.end_time());
-  res.status = AlignmentResult::Status::kAligned;  // the naive baseline always answers
-  res.message = c.fitness_pass ? "whole-map GICP" : "whole-map GICP (fitness check failed)";
-  res.aligned = ApplyAlignment(res.spline, tgt.trajectory);
+  char figures[160];
+  std::snprintf(figures, sizeof figures, "mean %.3f m, %.1f %% of points within %.2f m", c.fitness_mean,
+                100.0 * c.fitness_inlier_ratio, o.fitness_max_distance);
+  if (c.fitness_pass) {
+    res.spline = SE3Spline::Constant(c.T_ref_target, tgt.trajectory.begin_time(), tgt.trajectory.end_time());
+    res.status = AlignmentResult::Status::kAligned;
+    res.message = std::string("whole-map GICP (") + figures + ")";
+    res.aligned = ApplyAlignment(res.spline, tgt.trajectory);
+  } else {
+    res.status = AlignmentResult::Status::kNoOverlap;
+    res.message = c.registered ? std::string("whole-map GICP failed the fitness check (") + figures + ")"
+                               : "whole-map GICP: " + std::string(fit.status().message());
+  }
   res.total_ms = MsSince(t_start);
   return res;
 }

@@ -30,6 +30,7 @@
 #include <vector>
 
 #include "align/aggregate.h"
+#include "align/depth_guess.h"
 #include "align/features.h"
 #include "align/gicp.h"
 #include "align/keyframes.h"
@@ -71,6 +72,14 @@ struct PipelineOptions {
   AggregateOptions aggregate = PipelineAggregateDefaults();  ///< R = 18, +-1 m crop, 0.15 m voxel
   ScanContextOptions scancontext;
   double scancontext_max_distance = 0.15;  ///< psi
+  /// Translation of the initial guess of visually verified candidates from lidar depth at
+  /// their inlier features (with the essential matrix's rotation); off = zero translation
+  /// (the paper's eq. 4.5), left to the coarse GICP.
+  bool depth_guess = true;
+  DepthGuessOptions depth;
+  /// With an agreeing depth guess, skip the coarse (4 m) GICP stage and start the fine one
+  /// from the guess.
+  bool depth_guess_skips_coarse = true;
   GicpOptions gicp;
   double fitness_max_distance = 1.0;    ///< m, pairs farther are outliers in the fitness check
   /// Fitness check (the paper's xi, tightened: at 0.15 m voxels a true overlap gives
@@ -121,11 +130,21 @@ struct MatchCandidate {
   bool verified = false;
   size_t matches = 0, inliers = 0;
   double inlier_ratio = 0;
+  /// Normalised undistorted coordinates (x/z, y/z) of the verified inlier matches in the
+  /// reference and target image, for the lidar-depth translation guess; emptied once the
+  /// candidate is registered.
+  std::vector<Eigen::Vector2d> inliers_ref_xy, inliers_target_xy;
   bool lpr_run = false;
   double sc_distance = 1.0;
   double sc_yaw_deg = 0;
   bool lpr_pass = false;
+  /// Lidar-depth guess (align/depth_guess.h): inliers with depth in both images, how many of
+  /// them agreed, and whether their translation seeded the registration (false also when
+  /// that registration failed the fitness check and was redone from zero translation).
+  size_t depth_votes = 0, depth_agreeing = 0;
+  bool depth_guess = false;
   bool registered = false;
+  double guess_correction_m = 0;  ///< m: how far registration moved the guess's translation
   Pose T_ref_target = Pose::Identity();   ///< target world -> this reference's world
   Pose T_frame_target = Pose::Identity(); ///< target world -> the common frame (registered)
   int gicp_iterations = 0;

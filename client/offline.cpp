@@ -116,12 +116,13 @@ Result<PointCloud> SessionMap(const Session& s, double voxel, const Trajectory* 
 
 int AlignCommand(int argc, char** argv) {
   const Args args(argc, argv, {"--no-scancontext", "--no-verify", "--no-lidar-retrieval", "--quiet", "-h", "--help", "--no-map",
-                                "--full-resolution-source"},
+                                "--full-resolution-source", "--no-depth-guess", "--coarse-after-depth-guess"},
                   {"--reference", "--target", "--out", "--method", "--threads", "--registration-stride", "--scan-voxel"});
   if (args.has("-h") || args.has("--help")) {
     std::cout << "usage: vlma align --reference REF --target TGT --out OUT [--method vlma|vlma-rigid|vma|lma|gicp]\n"
                  "                  [--no-scancontext] [--no-verify] [--no-lidar-retrieval] [--threads N] [--no-map] [--quiet]\n"
                  "                  [--registration-stride SECONDS] [--full-resolution-source]\n"
+                 "                  [--no-depth-guess] [--coarse-after-depth-guess]\n"
                  "Writes OUT/aligned_trajectory.tum, relative_trajectory.tum, matches.csv, report.json,\n"
                  "merged_map.ply, alignment.png. Exit 0 aligned, 3 no_overlap, 2 bad input.\n";
     return 0;
@@ -140,6 +141,8 @@ int AlignCommand(int argc, char** argv) {
   if (args.has("--threads")) o.num_threads = std::atoi(args.get("--threads").c_str());
   if (args.has("--registration-stride")) o.registration_stride_s = std::atof(args.get("--registration-stride").c_str());
   o.coarse_registration_source = !args.has("--full-resolution-source");
+  o.depth_guess = !args.has("--no-depth-guess");
+  o.depth_guess_skips_coarse = !args.has("--coarse-after-depth-guess");
   if (args.has("--scan-voxel")) o.scan_voxel = std::atof(args.get("--scan-voxel").c_str());
   if (auto st = o.Validate(); !st.ok()) return BadInput(st.message());
 

@@ -47,13 +47,13 @@ std::string Escape(const std::string& in) {
 Status WriteMatchesCsv(const std::filesystem::path& path, const AlignmentResult& r) {
   std::ofstream f(path);
   f << "target_time_ns,reference_time_ns,bow_score,lidar_retrieved,verified,matches,inliers,inlier_ratio,sc_distance,"
-       "sc_yaw_deg,lpr_pass,registered,gicp_iterations,fitness_mean_m,fitness_inlier_ratio,fitness_pass,"
+       "sc_yaw_deg,lpr_pass,depth_votes,depth_agreeing,depth_guess,registered,guess_correction_m,gicp_iterations,fitness_mean_m,fitness_inlier_ratio,fitness_pass,"
        "best_for_target,filter_inlier,tx,ty,tz,yaw_deg,verdict\n";
   f << std::setprecision(6);
   for (const auto& c : r.candidates) {
     f << c.target_time << ',' << c.reference_time << ',' << c.bow_score << ',' << c.lidar_retrieved << ',' << c.verified << ',' << c.matches << ','
       << c.inliers << ',' << c.inlier_ratio << ',' << c.sc_distance << ',' << c.sc_yaw_deg << ',' << c.lpr_pass << ','
-      << c.registered << ',' << c.gicp_iterations << ',' << c.fitness_mean << ',' << c.fitness_inlier_ratio << ','
+      << c.depth_votes << ',' << c.depth_agreeing << ',' << c.depth_guess << ',' << c.registered << ',' << c.guess_correction_m << ',' << c.gicp_iterations << ',' << c.fitness_mean << ',' << c.fitness_inlier_ratio << ','
       << c.fitness_pass << ',' << c.best_for_target << ',' << c.filter_inlier << ',' << c.T_ref_target.translation().x()
       << ',' << c.T_ref_target.translation().y() << ',' << c.T_ref_target.translation().z() << ','
       << Yaw(c.T_ref_target.linear()) * 180.0 / M_PI << ',' << c.verdict << '\n';

@@ -87,16 +87,30 @@ TEST_F(BridgeSessions, ForeignStructureIsNoOverlap) {
   EXPECT_TRUE(r->aligned.empty());
 }
 
-TEST_F(BridgeSessions, WholeMapGicpFailsAtLargeOffsets) {
+TEST_F(BridgeSessions, WholeMapGicpFailsAtLargeOffsetsAndSaysSo) {
   const Session ref = Load(*dir_ / "session_0"), tgt = Load(*dir_ / "session_1");
   const double offset = (ref.trajectory.poses.front() * ref.ground_truth->poses.front().inverse()).inverse().translation().norm();
   PipelineOptions o;
   o.method = Method::kGicp;
   auto r = AlignSessions(ref, tgt, o);
   ASSERT_TRUE(r.ok()) << r.status().ToString();
-  const double ate = Ate(*r, ref, tgt);
-  std::printf("whole-map GICP: ATE rmse %.2f m (offset of the reference world %.1f m)\n", ate, offset);
-  EXPECT_GT(ate, 1.0);
+  std::printf("whole-map GICP at an offset of %.1f m: %s\n", offset, r->message.c_str());
+  // The naive baseline cannot bridge the simulator's offsets; it must not return its wrong fit.
+  EXPECT_EQ(r->status, AlignmentResult::Status::kNoOverlap) << r->message;
+  EXPECT_TRUE(r->aligned.empty());
+  ASSERT_EQ(r->candidates.size(), 1u);
+  EXPECT_FALSE(r->candidates[0].fitness_pass);
+}
+
+TEST_F(BridgeSessions, WholeMapGicpAlignsWhenTheMapsCoincide) {
+  const Session ref = Load(*dir_ / "session_0");
+  PipelineOptions o;
+  o.method = Method::kGicp;
+  auto r = AlignSessions(ref, ref, o);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  ASSERT_EQ(r->status, AlignmentResult::Status::kAligned) << r->message;
+  EXPECT_LT(r->candidates[0].T_ref_target.translation().norm(), 0.05);
+  EXPECT_LT(r->candidates[0].fitness_mean, 0.05);
 }
 
 TEST_F(BridgeSessions, VisionMethodsNeedImagesLidarOnlyWorksWithLma) {
