@@ -149,11 +149,11 @@ Status ValidateAssetName(const std::string& name, const std::string& field) {
   return ValidateArchiveName(name, field);
 }
 
-v1::Asset ToProto(const AssetRecord& asset, const AssetText& text) {
+v1::Asset ToProto(const AssetRecord& asset) {
   v1::Asset a;
   a.set_name(asset.name);
-  a.set_display_name(text.display_name);
-  a.set_description(text.description);
+  a.set_display_name(asset.display_name);
+  a.set_description(asset.description);
   *a.mutable_create_time() = TimestampFromNs(asset.created_at);
   a.set_session_count(static_cast<int>(asset.num_sessions));
   a.set_root_session_id(asset.frame_session_id);

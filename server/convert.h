@@ -42,11 +42,7 @@ std::int64_t CaptureTimeNs(const SessionRecord& session);
 /// or digit. INVALID_ARGUMENT naming `field`.
 Status ValidateAssetName(const std::string& name, const std::string& field);
 
-/// Free-text asset fields the archive does not hold (DATA_DIR/assets/<name>.pb, server/service.h).
-struct AssetText {
-  std::string display_name, description;
-};
-v1::Asset ToProto(const AssetRecord& asset, const AssetText& text);
+v1::Asset ToProto(const AssetRecord& asset);
 
 /// SessionMetadata::extra key under which ingest records the number of images of a session
 /// (the archive has no column for it); hidden from Session.metadata.

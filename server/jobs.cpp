@@ -25,8 +25,7 @@ std::string JobName(std::int64_t id) { return "job " + std::to_string(id); }
 bool NeedsImages(Method m) { return m == Method::kVlma || m == Method::kVlmaRigid || m == Method::kVma; }
 
 /// Figures the API reports that AlignInArchive does not compute.
-void AddSplineFigures(const AlignmentResult& r, std::int64_t job_id, AlignmentQuality* q) {
-  q->figures["job_id"] = static_cast<double>(job_id);
+void AddSplineFigures(const AlignmentResult& r, AlignmentQuality* q) {
   double sum = 0;
   for (const auto& m : r.relative) {
     const double deg = RotationAngleDeg(r.spline.Evaluate(m.target_time).inverse() * m.T_ref_target);
@@ -401,7 +400,7 @@ void JobRunner::Run(std::int64_t job_id) {
       failed.state = AlignmentState::kFailed;
       failed.message = message;
       failed.method = params->method();
-      failed.quality.figures["job_id"] = static_cast<double>(job_id);
+      failed.job_id = job_id;
       (void)archive_->StoreAlignment(job.session_id, failed);
     }
     finish(JobState::kFailed, message);
@@ -411,7 +410,8 @@ void JobRunner::Run(std::int64_t job_id) {
     finish(JobState::kCancelled, "cancelled by CancelJob");
     return;
   }
-  AddSplineFigures(result->result, job_id, &result->record.quality);
+  AddSplineFigures(result->result, &result->record.quality);
+  result->record.job_id = job_id;
   Status stored = archive_->StoreAlignment(job.session_id, result->record);
   if (!stored.ok()) {
     finish(JobState::kFailed, stored.WithContext("storing the alignment").ToString());

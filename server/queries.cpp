@@ -137,6 +137,10 @@ v1::Match ToProto(const StoredMatch& m) {
   out.set_fitness_inlier_ratio(c.fitness_inlier_ratio);
   out.set_verdict(c.verdict);
   *out.mutable_t_ref_target() = server::ToProto(c.T_ref_target);
+  out.set_depth_votes(static_cast<int>(c.depth_votes));
+  out.set_depth_agreeing(static_cast<int>(c.depth_agreeing));
+  out.set_depth_guess(c.depth_guess);
+  out.set_guess_correction_m(c.guess_correction_m);
   return out;
 }
 
@@ -189,9 +193,7 @@ void AddSamples(const Trajectory& t, google::protobuf::RepeatedPtrField<v1::Stam
 
 }  // namespace
 
-std::int64_t AlignmentJobId(const AlignmentRecord& record) {
-  return static_cast<std::int64_t>(Figure(record.quality, "job_id"));
-}
+std::int64_t AlignmentJobId(const AlignmentRecord& record) { return record.job_id; }
 
 Result<std::vector<SessionRecord>> SessionsByCaptureTime(Archive& archive, std::int64_t asset_id) {
   VLMA_ASSIGN_OR_RETURN(std::vector<SessionRecord> sessions, archive.ListSessions(asset_id));

@@ -72,19 +72,6 @@ Result<std::int64_t> TokenNumber(const std::string& token, char tag) {
   return static_cast<std::int64_t>(v);
 }
 
-fs::path AssetTextPath(const ServerOptions& o, const std::string& name) { return o.data_dir / "assets" / (name + ".pb"); }
-
-AssetText ReadAssetText(const ServerOptions& o, const std::string& name) {
-  AssetText t;
-  auto bytes = ReadWholeFile(AssetTextPath(o, name));
-  v1::Asset a;
-  if (bytes.ok() && a.ParseFromString(*bytes)) {
-    t.display_name = a.display_name();
-    t.description = a.description();
-  }
-  return t;
-}
-
 }  // namespace
 
 // ---------------------------------------------------------------- set-up
@@ -123,9 +110,6 @@ AlignmentServiceImpl::AlignmentServiceImpl(ServerOptions options)
 Result<std::unique_ptr<AlignmentServiceImpl>> AlignmentServiceImpl::Create(const ServerOptions& options) {
   VLMA_RETURN_IF_ERROR(options.Validate());
   std::unique_ptr<AlignmentServiceImpl> s(new AlignmentServiceImpl(options));
-  std::error_code ec;
-  fs::create_directories(options.data_dir / "assets", ec);
-  if (ec) return Internal("cannot create " + (options.data_dir / "assets").string() + ": " + ec.message());
   VLMA_ASSIGN_OR_RETURN(s->archive_, Archive::Open(options.data_dir / "archive.db", options.archive));
 
   UploadOptions u;
@@ -178,7 +162,7 @@ Status AlignmentServiceImpl::RegisterMetrics(MetricsRegistry* registry) {
 }
 
 Result<v1::Asset> AlignmentServiceImpl::DescribeAsset(const AssetRecord& asset) {
-  return ToProto(asset, ReadAssetText(options_, asset.name));
+  return ToProto(asset);
 }
 
 Result<v1::Session> AlignmentServiceImpl::DescribeSession(const SessionRecord& s) {
@@ -200,17 +184,11 @@ grpc::Status AlignmentServiceImpl::CreateAsset(grpc::ServerContext*, const v1::C
   VLMA_GRPC_RETURN_IF_ERROR(ValidateAssetName(r->name(), "name"));
   if (r->display_name().size() > 256) return Invalid("display_name is longer than 256 bytes");
   if (r->description().size() > 16384) return Invalid("description is longer than 16 KiB");
-  Result<std::int64_t> id = archive_->CreateAsset(r->name());
+  Result<std::int64_t> id = archive_->CreateAsset(r->name(), r->display_name(), r->description());
   if (!id.ok() && id.status().code() == StatusCode::kAlreadyExists) {
     return {grpc::StatusCode::ALREADY_EXISTS, "asset '" + r->name() + "' already exists"};
   }
   VLMA_GRPC_RETURN_IF_ERROR(id.status());
-  if (!r->display_name().empty() || !r->description().empty()) {
-    v1::Asset text;
-    text.set_display_name(r->display_name());
-    text.set_description(r->description());
-    VLMA_GRPC_RETURN_IF_ERROR(WriteFileAtomic(AssetTextPath(options_, r->name()), text.SerializeAsString()));
-  }
   VLMA_GRPC_ASSIGN_OR_RETURN(const AssetRecord asset, archive_->GetAsset(*id));
   VLMA_GRPC_ASSIGN_OR_RETURN(*out, DescribeAsset(asset));
   return grpc::Status::OK;

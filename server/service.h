@@ -5,8 +5,6 @@
 ///
 /// Data directory (ServerOptions::data_dir, created if missing):
 ///   archive.db (+ -wal, -shm)   the SQLite archive (storage/archive.h)
-///   assets/<name>.pb            display name and description of an asset (the archive has
-///                               no columns for them), a serialized vlma.v1.Asset
 ///   uploads/, staging/          see server/uploads.h
 ///
 /// Errors: every RPC answers bad input with INVALID_ARGUMENT naming the field, unknown ids

@@ -145,7 +145,7 @@ Status ValidateNewSession(const NewSession& s) {
 
 constexpr const char* kAssetColumns =
     "SELECT a.id, a.name, a.created_at, a.frame_session_id, a.vocabulary IS NOT NULL, a.vocabulary_fingerprint, "
-    "(SELECT count(*) FROM sessions s WHERE s.asset_id = a.id) FROM assets a ";
+    "(SELECT count(*) FROM sessions s WHERE s.asset_id = a.id), a.display_name, a.description FROM assets a ";
 
 AssetRecord ReadAsset(const Statement& stmt) {
   AssetRecord a;
@@ -156,6 +156,8 @@ AssetRecord ReadAsset(const Statement& stmt) {
   a.has_vocabulary = stmt.Int(4) != 0;
   a.vocabulary_fingerprint = static_cast<std::uint64_t>(stmt.Int(5));
   a.num_sessions = static_cast<size_t>(stmt.Int(6));
+  a.display_name = stmt.Text(7);
+  a.description = stmt.Text(8);
   return a;
 }
 
@@ -482,11 +484,15 @@ const std::filesystem::path& Archive::path() const { return impl_->path; }
 
 // ---------------------------------------------------------------- assets
 
-Result<std::int64_t> Archive::CreateAsset(const std::string& name) {
+Result<std::int64_t> Archive::CreateAsset(const std::string& name, const std::string& display_name,
+                                          const std::string& description) {
   VLMA_RETURN_IF_ERROR(ValidateArchiveName(name, "asset name"));
+  if (display_name.size() > 256) return InvalidArgument("asset display_name is longer than 256 bytes");
+  if (description.size() > 16384) return InvalidArgument("asset description is longer than 16 KiB");
   std::lock_guard<std::mutex> lock(impl_->mutex);
-  VLMA_ASSIGN_OR_RETURN(Statement stmt, impl_->db->Prepare("INSERT INTO assets (name, created_at) VALUES (?, ?)"));
-  Status s = stmt.Bind(1, name).Bind(2, NowNs()).Run();
+  VLMA_ASSIGN_OR_RETURN(Statement stmt, impl_->db->Prepare("INSERT INTO assets (name, display_name, description, "
+                                                           "created_at) VALUES (?, ?, ?, ?)"));
+  Status s = stmt.Bind(1, name).Bind(2, display_name).Bind(3, description).Bind(4, NowNs()).Run();
   if (s.code() == StatusCode::kAlreadyExists) return AlreadyExists("asset '" + name + "' already exists");
   VLMA_RETURN_IF_ERROR(s);
   return impl_->db->LastInsertRowId();

@@ -103,6 +103,8 @@ Status ValidateArchiveName(std::string_view name, std::string_view field);
 struct AssetRecord {
   std::int64_t id = 0;
   std::string name;
+  std::string display_name;                   ///< free text, <= 256 bytes; may be empty
+  std::string description;                    ///< free text, <= 16 KiB; may be empty
   TimeNs created_at = 0;
   std::int64_t frame_session_id = 0;          ///< root session; 0 until one defines the frame
   bool has_vocabulary = false;
@@ -216,6 +218,7 @@ struct AlignmentRecord {
   AlignmentQuality quality;
   /// Only for kAligned / kRoot; replaces the keyframes' T_asset_lidar (others become unset).
   std::vector<KeyframeAssetPose> keyframe_poses;
+  std::int64_t job_id = 0;  ///< the job that computed it; 0 = none (e.g. the root's own)
   TimeNs created_at = 0;  ///< set by StoreAlignment; ignored on input
 };
 
@@ -280,8 +283,10 @@ class Archive {
   const std::filesystem::path& path() const;
 
   // ---- assets
-  /// ALREADY_EXISTS if the name is taken.
-  Result<std::int64_t> CreateAsset(const std::string& name);
+  /// ALREADY_EXISTS if the name is taken; INVALID_ARGUMENT for a bad name or texts over
+  /// their limits (display_name 256 bytes, description 16 KiB). One row, one statement.
+  Result<std::int64_t> CreateAsset(const std::string& name, const std::string& display_name = {},
+                                   const std::string& description = {});
   Result<AssetRecord> GetAsset(std::int64_t asset_id);
   Result<AssetRecord> FindAsset(const std::string& name);  ///< NOT_FOUND naming the name
   Result<std::vector<AssetRecord>> ListAssets();           ///< by name

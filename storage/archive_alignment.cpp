@@ -28,6 +28,7 @@ Status ValidateMatch(const StoredMatch& m, const std::string& field) {
   const std::pair<double, const char*> values[] = {
       {c.bow_score, "bow_score"},     {c.inlier_ratio, "inlier_ratio"}, {c.sc_distance, "sc_distance"},
       {c.sc_yaw_deg, "sc_yaw_deg"},   {c.fitness_mean, "fitness_mean"}, {c.fitness_inlier_ratio, "fitness_inlier_ratio"},
+      {c.guess_correction_m, "guess_correction_m"},
   };
   for (const auto& [v, name] : values) VLMA_RETURN_IF_ERROR(CheckFinite(v, field + "." + name));
   VLMA_RETURN_IF_ERROR(CheckPose(c.T_frame_target, field + ".T_frame_target"));
@@ -122,12 +123,12 @@ Status InsertAlignmentRow(Archive::Impl& impl, std::int64_t session_id, const Al
   VLMA_ASSIGN_OR_RETURN(
       Statement stmt,
       impl.db->Prepare("INSERT INTO alignments (session_id, state, message, method, spline, samples, "
-                       "num_relative_poses, spline_rmse_m, spline_iterations, total_ms, created_at) "
-                       "VALUES (?,?,?,?,?,?,?,?,?,?,?)"));
+                       "num_relative_poses, spline_rmse_m, spline_iterations, total_ms, created_at, job_id) "
+                       "VALUES (?,?,?,?,?,?,?,?,?,?,?,?)"));
   stmt.Bind(1, session_id).Bind(2, static_cast<int>(a.state)).Bind(3, a.message).Bind(4, a.method);
   stmt.BindBlob(5, EncodeSplineParameters(a.T_asset_session)).BindBlob(6, EncodeTrajectory(a.T_asset_session_samples));
   stmt.Bind(7, a.quality.num_relative_poses).Bind(8, a.quality.spline_rmse_m).Bind(9, a.quality.spline_iterations);
-  stmt.Bind(10, a.quality.total_ms).Bind(11, NowNs());
+  stmt.Bind(10, a.quality.total_ms).Bind(11, NowNs()).Bind(12, a.job_id);
   return stmt.Run();
 }
 
@@ -147,12 +148,12 @@ constexpr const char* kMatchColumns =
     "reference_session_id, target_time, reference_time, bow_score, lidar_retrieved, verify_run, verified, "
     "matches, inliers, inlier_ratio, lpr_run, sc_distance, sc_yaw_deg, lpr_pass, registered, T_ref_target, "
     "gicp_iterations, fitness_mean, fitness_inlier_ratio, fitness_pass, best_for_target, filter_inlier, verdict, "
-    "T_frame_target, reference_index, reference_id";
+    "T_frame_target, reference_index, reference_id, depth_votes, depth_agreeing, depth_guess, guess_correction_m";
 
 Status InsertMatches(Archive::Impl& impl, std::int64_t session_id, const AlignmentRecord& a) {
   VLMA_ASSIGN_OR_RETURN(Statement stmt,
                         impl.db->Prepare(std::string("INSERT INTO alignment_matches (session_id, row, ") +
-                                         kMatchColumns + ") VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)"));
+                                         kMatchColumns + ") VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)"));
   for (size_t i = 0; i < a.matches.size(); ++i) {
     VLMA_RETURN_IF_ERROR(impl.CountRow());
     const MatchCandidate& c = a.matches[i].candidate;
@@ -165,6 +166,8 @@ Status InsertMatches(Archive::Impl& impl, std::int64_t session_id, const Alignme
     stmt.Bind(21, c.fitness_inlier_ratio).Bind(22, c.fitness_pass).Bind(23, c.best_for_target);
     stmt.Bind(24, c.filter_inlier).Bind(25, c.verdict).BindBlob(26, EncodePose(c.T_frame_target));
     stmt.Bind(27, static_cast<std::int64_t>(c.reference)).Bind(28, c.reference_id);
+    stmt.Bind(29, static_cast<std::int64_t>(c.depth_votes)).Bind(30, static_cast<std::int64_t>(c.depth_agreeing));
+    stmt.Bind(31, c.depth_guess).Bind(32, c.guess_correction_m);
     VLMA_RETURN_IF_ERROR(stmt.Run());
   }
   return Status::Ok();
@@ -232,6 +235,10 @@ Result<MatchCandidate> ReadMatch(const Statement& s) {
   VLMA_ASSIGN_OR_RETURN(c.T_frame_target, DecodePose(s.BlobView(23)));
   c.reference = static_cast<size_t>(s.Int(24));
   c.reference_id = s.Int(25);
+  c.depth_votes = static_cast<size_t>(s.Int(26));
+  c.depth_agreeing = static_cast<size_t>(s.Int(27));
+  c.depth_guess = s.Int(28) != 0;
+  c.guess_correction_m = s.Double(29);
   return c;
 }
 
@@ -306,7 +313,7 @@ Result<AlignmentRecord> Archive::LoadAlignment(std::int64_t session_id) {
   VLMA_RETURN_IF_ERROR(SessionAsset(db, session_id).status());
   VLMA_ASSIGN_OR_RETURN(Statement stmt,
                         db.Prepare("SELECT state, message, method, spline, samples, num_relative_poses, spline_rmse_m, "
-                                   "spline_iterations, total_ms, created_at FROM alignments WHERE session_id = ?"));
+                                   "spline_iterations, total_ms, created_at, job_id FROM alignments WHERE session_id = ?"));
   stmt.Bind(1, session_id);
   VLMA_ASSIGN_OR_RETURN(const bool row, stmt.Step());
   const std::string context = "alignment of session " + std::to_string(session_id);
@@ -330,6 +337,7 @@ Result<AlignmentRecord> Archive::LoadAlignment(std::int64_t session_id) {
   a.quality.spline_iterations = static_cast<int>(stmt.Int(7));
   a.quality.total_ms = stmt.Double(8);
   a.created_at = stmt.Int(9);
+  a.job_id = stmt.Int(10);
   VLMA_RETURN_IF_ERROR(ReadAlignmentChildren(db, session_id, a).WithContext(context));
   return a;
 }

@@ -163,6 +163,16 @@ CREATE INDEX keyframes_ax ON keyframes(ax) WHERE ax IS NOT NULL;
 CREATE INDEX sessions_order ON sessions(asset_id, capture_date, created_at);
 )sql";
 
+constexpr const char* kV4TextsJobsDepth = R"sql(
+ALTER TABLE assets ADD COLUMN display_name TEXT NOT NULL DEFAULT '';
+ALTER TABLE assets ADD COLUMN description TEXT NOT NULL DEFAULT '';
+ALTER TABLE alignments ADD COLUMN job_id INTEGER NOT NULL DEFAULT 0;
+ALTER TABLE alignment_matches ADD COLUMN depth_votes INTEGER NOT NULL DEFAULT 0;
+ALTER TABLE alignment_matches ADD COLUMN depth_agreeing INTEGER NOT NULL DEFAULT 0;
+ALTER TABLE alignment_matches ADD COLUMN depth_guess INTEGER NOT NULL DEFAULT 0;
+ALTER TABLE alignment_matches ADD COLUMN guess_correction_m REAL NOT NULL DEFAULT 0;
+)sql";
+
 /// v3 data step: the fingerprint of every vocabulary stored before the column existed.
 Status FillVocabularyFingerprints(Database& db) {
   VLMA_ASSIGN_OR_RETURN(Statement select,
@@ -184,11 +194,13 @@ Status FillVocabularyFingerprints(Database& db) {
   return Status::Ok();
 }
 
-constexpr std::array<Migration, 3> kMigrations = {{
+constexpr std::array<Migration, 4> kMigrations = {{
     {1, "core tables: assets, sessions, keyframes, scans, alignments", kV1CoreTables, nullptr},
     {2, "jobs and uploads", kV2JobsUploads, nullptr},
     {3, "vocabulary fingerprints; keyframe position and session order indexes", kV3FingerprintsIndexes,
      &FillVocabularyFingerprints},
+    {4, "asset display name and description; the job that made an alignment; depth-guess figures of matches",
+     kV4TextsJobsDepth, nullptr},
 }};
 
 }  // namespace

@@ -993,6 +993,16 @@ TEST(EndToEnd, UploadAlignQueryExportAndRestart) {
   Stub& stub = server->stub();
   const std::int64_t s0 = SessionId(stub, "s0"), s1 = SessionId(stub, "s1"), s2 = SessionId(stub, "s2");
 
+  // The asset's texts live in the archive with it.
+  {
+    v1::ListAssetsRequest r;
+    v1::ListAssetsResponse out;
+    ASSERT_TRUE(stub.ListAssets(Ctx().get(), r, &out).ok());
+    ASSERT_EQ(out.assets_size(), 1);
+    EXPECT_EQ(out.assets(0).display_name(), "Bridge " + out.assets(0).name());
+    EXPECT_EQ(out.assets(0).description(), "test asset");
+  }
+
   // Alignments.
   for (std::int64_t id : {s1, s2}) {
     v1::GetAlignmentRequest r;

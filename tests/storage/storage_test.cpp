@@ -289,7 +289,9 @@ TEST(ArchiveOpen, MigratesVersion1LayoutForward) {
     auto archive = OpenOrDie(dir.db(), v1);
     ASSERT_NE(archive, nullptr);
     EXPECT_EQ(archive->SchemaVersion(), 1);
-    asset_id = *archive->CreateAsset("old-bridge");
+    // The asset row as version 1 knew it (today's CreateAsset writes later columns).
+    RawDb(dir.db()).Exec("INSERT INTO assets (name, created_at) VALUES ('old-bridge', 1)");
+    asset_id = RawDb(dir.db()).Int("SELECT id FROM assets WHERE name = 'old-bridge'");
     auto id = archive->InsertSession(asset_id, MakeSession("s1"));
     ASSERT_TRUE(id.ok()) << id.status().ToString();
     session_id = *id;
@@ -316,6 +318,8 @@ TEST(ArchiveOpen, MigratesVersion1LayoutForward) {
   EXPECT_TRUE(archive->CreateJob("align", session_id, "{}").ok());
   RawDb raw(dir.db());
   EXPECT_EQ(raw.Int("SELECT count(*) FROM sqlite_schema WHERE name = 'keyframes_ax'"), 1);
+  EXPECT_EQ(asset->display_name, "");  // migration 4's columns, with their defaults
+  EXPECT_EQ(raw.Int("SELECT count(*) FROM pragma_table_info('alignments') WHERE name = 'job_id'"), 1);
   EXPECT_TRUE(archive->CheckIntegrity().ok());
 }
 
@@ -326,14 +330,14 @@ TEST(ArchiveOpen, FailedMigrationLeavesTheFileUntouched) {
     v1.testing_schema_version = 1;
     auto archive = OpenOrDie(dir.db(), v1);
     ASSERT_NE(archive, nullptr);
-    ASSERT_TRUE(archive->CreateAsset("a").ok());
   }
+  RawDb(dir.db()).Exec("INSERT INTO assets (name, created_at) VALUES ('a', 1)");
   RawDb(dir.db()).SetBlob("UPDATE assets SET vocabulary = ?", {1, 2, 3, 4});  // migration 3 cannot read it
   auto failed = Archive::Open(dir.db());
   ASSERT_FALSE(failed.ok());
   EXPECT_TRUE(Contains(failed.status(), "migration 3")) << failed.status().ToString();
   RawDb raw(dir.db());
-  EXPECT_EQ(raw.Int("PRAGMA user_version"), 1);  // migrations 2 and 3 rolled back together
+  EXPECT_EQ(raw.Int("PRAGMA user_version"), 1);  // migrations 2 to 4 rolled back together
   EXPECT_EQ(raw.Int("SELECT count(*) FROM sqlite_schema WHERE name = 'jobs'"), 0);
 }
 
@@ -356,9 +360,12 @@ TEST(ArchiveAssets, CrudNamesAndVocabulary) {
   TempDir dir;
   auto archive = OpenOrDie(dir.db());
   ASSERT_NE(archive, nullptr);
-  auto b = archive->CreateAsset("bridge-7");
+  auto b = archive->CreateAsset("bridge-7", "Bridge 7 (A7, km 12)", "Prestressed concrete, 3 spans.\nPiers P1-P4.");
   auto a = archive->CreateAsset("Lab_A.2");
   ASSERT_TRUE(a.ok() && b.ok());
+  EXPECT_EQ(archive->CreateAsset("long-text", std::string(257, 'd')).status().code(), StatusCode::kInvalidArgument);
+  EXPECT_EQ(archive->CreateAsset("long-text", "", std::string(16385, 'd')).status().code(),
+            StatusCode::kInvalidArgument);
   EXPECT_NE(*a, *b);
   auto dup = archive->CreateAsset("bridge-7");
   EXPECT_EQ(dup.status().code(), StatusCode::kAlreadyExists);
@@ -375,6 +382,9 @@ TEST(ArchiveAssets, CrudNamesAndVocabulary) {
   auto got = archive->GetAsset(*b);
   ASSERT_TRUE(got.ok());
   EXPECT_EQ(got->name, "bridge-7");
+  EXPECT_EQ(got->display_name, "Bridge 7 (A7, km 12)");
+  EXPECT_EQ(got->description, "Prestressed concrete, 3 spans.\nPiers P1-P4.");
+  EXPECT_EQ(archive->FindAsset("Lab_A.2")->display_name, "");
   EXPECT_GT(got->created_at, 1'600'000'000'000'000'000);
   EXPECT_EQ(got->frame_session_id, 0);
   EXPECT_FALSE(got->has_vocabulary);
@@ -756,6 +766,10 @@ AlignmentRecord MakeAlignment(const NewSession& session, std::int64_t reference_
     c.best_for_target = i % 2 == 0;
     c.filter_inlier = true;
     c.verdict = i % 2 == 0 ? "accepted" : "thinned";
+    c.depth_votes = 40 + i;
+    c.depth_agreeing = 30 + i;
+    c.depth_guess = i % 2 == 1;
+    c.guess_correction_m = 0.25 * static_cast<double>(i);
     a.matches.push_back(m);
   }
   a.quality.num_relative_poses = static_cast<int>(num_matches);
@@ -763,6 +777,7 @@ AlignmentRecord MakeAlignment(const NewSession& session, std::int64_t reference_
   a.quality.spline_iterations = 12;
   a.quality.total_ms = 1234.5;
   a.quality.figures = {{"vpr_ms", 120.0}, {"gicp_ms", 800.25}};
+  a.job_id = 77;
   for (size_t i = 0; i < session.keyframes.size(); ++i) {
     Pose T = session.keyframes[i].T_world_lidar;
     T.translation().x() += dx;
@@ -775,6 +790,7 @@ void ExpectAlignmentEq(const AlignmentRecord& g, const AlignmentRecord& e) {
   EXPECT_EQ(g.state, e.state);
   EXPECT_EQ(g.message, e.message);
   EXPECT_EQ(g.method, e.method);
+  EXPECT_EQ(g.job_id, e.job_id);
   EXPECT_EQ(g.T_asset_session.knot_times, e.T_asset_session.knot_times);
   EXPECT_EQ(g.T_asset_session.valid_begin, e.T_asset_session.valid_begin);
   EXPECT_EQ(g.T_asset_session.valid_end, e.T_asset_session.valid_end);
@@ -801,7 +817,9 @@ void ExpectAlignmentEq(const AlignmentRecord& g, const AlignmentRecord& e) {
                 x.fitness_mean == y.fitness_mean && x.fitness_inlier_ratio == y.fitness_inlier_ratio &&
                 x.fitness_pass == y.fitness_pass && x.best_for_target == y.best_for_target &&
                 x.filter_inlier == y.filter_inlier && x.verdict == y.verdict && x.reference == y.reference &&
-                x.reference_id == y.reference_id)
+                x.reference_id == y.reference_id && x.depth_votes == y.depth_votes &&
+                x.depth_agreeing == y.depth_agreeing && x.depth_guess == y.depth_guess &&
+                x.guess_correction_m == y.guess_correction_m)
         << "match " << i;
     ExpectPoseNear(x.T_ref_target, y.T_ref_target, 1e-14);
     ExpectPoseNear(x.T_frame_target, y.T_frame_target, 1e-14);
