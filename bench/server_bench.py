@@ -4,9 +4,9 @@ size (one asset, sessions of the same bridge), archive bytes per session, peak s
 
   bench/server_bench.py [--bin build/bin] [--sizes 1,5,20] [--duration 10] [--out DIR]
 
-Each archive size N: a fresh server and data dir; N sessions (same route, drift, seeds
-differ) are uploaded and aligned one by one (each against everything before it); then one
-more session is uploaded and its AlignSession timed: that is the figure for "archive of N".
+One server, one asset: sessions 0..max(sizes) (same route; drift and seeds per session
+differ) are uploaded and aligned one by one, session k against the k archived before it,
+so the k-th AlignSession time is the figure for "archive of k", all in one run.
 Prints a markdown table; raw numbers go to DIR/server_bench.json.
 """
 
@@ -44,51 +44,50 @@ def count(d, sub):
     return len(os.listdir(os.path.join(d, sub))) if os.path.isdir(os.path.join(d, sub)) else 0
 
 
-def run_size(n, dirs, work):
-    data = os.path.join(work, f"data-{n}")
+def run(sizes, dirs, work):
+    """One server, one asset: session k is uploaded, then aligned against the k sessions
+    archived before it, so the k-th AlignSession time is the figure for "archive of k"."""
+    data = os.path.join(work, "data")
     srv = it.Server(data).start()
-    row = {"archive_sessions": n}
+    rows, uploads, aligns = [], [], []
     try:
         it.ok("POST", srv, "/v1/assets", {"name": "bridge"})
-        upload_s, scans, images, ingest_bytes, align_prev = 0.0, 0, 0, 0, []
-        ids = []
-        for k in range(n + 1):
+        for k in range(max(sizes) + 1):
             payload = it.tar_bytes(dirs[k])
             t0 = time.time()
             _, (code, reply) = it.rest_upload(srv, "bridge", f"visit-{k}", payload, chunk=1 << 20)
             if code != 200:
                 sys.exit(f"upload {k}: {code} {reply}")
-            dt = time.time() - t0
             sid = int(it.find_key(reply, "sessionId"))
-            ids.append(sid)
-            upload_s += dt
-            scans += count(dirs[k], "scans")
-            images += count(dirs[k], "images")
-            ingest_bytes += len(payload)
+            uploads.append({"s": time.time() - t0, "bytes": len(payload), "scans": count(dirs[k], "scans"),
+                            "images": count(dirs[k], "images")})
             if k == 0:
                 continue
             t0 = time.time()
             job = it.wait_job(srv, it.ok("POST", srv, f"/v1/sessions/{sid}:align", {})["jobId"])
+            dt = time.time() - t0
+            state = it.ok("GET", srv, f"/v1/sessions/{sid}")["state"]
+            aligns.append({"archive_sessions": k, "s": dt, "job": job["state"], "state": state})
+            print(f"  session {k}: upload {uploads[-1]['s']:.1f} s, AlignSession against {k} archived: "
+                  f"{dt:.1f} s ({state})", flush=True)
             if job["state"] != "JOB_STATE_SUCCEEDED":
                 sys.exit(f"align {k}: {job}")
-            align_prev.append(time.time() - t0)
-        row["align_against_archive_s"] = align_prev[-1]
-        row["align_all_s"] = align_prev
-        row["upload_ingest_s"] = upload_s
-        row["scans_per_s"] = scans / upload_s
-        row["images_per_s"] = images / upload_s
-        row["upload_mb_per_s"] = ingest_bytes / upload_s / 1e6
-        sessions = it.ok("GET", srv, "/v1/assets/bridge/sessions")["sessions"]
-        row["session_bytes"] = [int(s["sizeBytes"]) for s in sessions]
-        row["raw_bytes_per_session"] = ingest_bytes / (n + 1)
-        row["archive_file_bytes"] = sum(os.path.getsize(os.path.join(data, f)) for f in os.listdir(data)
-                                        if f.startswith("archive.db"))
-        state = it.ok("GET", srv, f"/v1/sessions/{ids[-1]}")["state"]
-        row["last_state"] = state
-        row["peak_rss_mb"] = peak_rss_kb(srv.proc.pid) / 1024
+            if k in sizes:
+                sessions = it.ok("GET", srv, "/v1/assets/bridge/sessions?pageSize=1000")["sessions"]
+                archive_bytes = sum(os.path.getsize(os.path.join(data, f)) for f in os.listdir(data)
+                                    if f.startswith("archive.db"))
+                rows.append({"archive_sessions": k, "align_s": dt, "state": state,
+                             "session_bytes": [int(x["sizeBytes"]) for x in sessions],
+                             "archive_file_bytes": archive_bytes,
+                             "peak_rss_mb": peak_rss_kb(srv.proc.pid) / 1024})
     finally:
         srv.stop()
-    return row
+    up_s = sum(u["s"] for u in uploads)
+    totals = {"scans_per_s": sum(u["scans"] for u in uploads) / up_s,
+              "images_per_s": sum(u["images"] for u in uploads) / up_s,
+              "upload_mb_per_s": sum(u["bytes"] for u in uploads) / up_s / 1e6,
+              "raw_bytes_per_session": sum(u["bytes"] for u in uploads) / len(uploads)}
+    return rows, uploads, aligns, totals
 
 
 def main():
@@ -105,17 +104,22 @@ def main():
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     print(f"# server benchmark: bench/server_bench.py --sizes {a.sizes} --duration {a.duration} (commit {commit})")
     dirs = simulate(a.bin, os.path.join(out, "sim"), max(sizes) + 1, a.duration)
-    rows = [run_size(n, dirs, out) for n in sizes]
-    json.dump(rows, open(os.path.join(out, "server_bench.json"), "w"), indent=1)
+    rows, uploads, aligns, totals = run(sizes, dirs, out)
+    json.dump({"rows": rows, "uploads": uploads, "aligns": aligns, "totals": totals},
+              open(os.path.join(out, "server_bench.json"), "w"), indent=1)
+    first = rows[0]["align_s"]
     print()
-    print("| archive sessions | AlignSession of one more (s) | upload+ingest scans/s | images/s | MB/s | "
-          "archive bytes / session | raw session bytes | peak server RSS (MB) |")
-    print("|---|---|---|---|---|---|---|---|")
+    print(f"upload + ingest: {totals['scans_per_s']:.1f} scans/s, {totals['images_per_s']:.1f} images/s, "
+          f"{totals['upload_mb_per_s']:.1f} MB/s; raw session {totals['raw_bytes_per_session'] / 1e6:.1f} MB")
+    print()
+    print("| archived sessions | AlignSession of the next (s) | ratio to 1 | archive file (MB) | "
+          "archive bytes / session (MB) | peak server RSS (MB) |")
+    print("|---|---|---|---|---|---|")
     for r in rows:
         per = sum(r["session_bytes"]) / len(r["session_bytes"])
-        print(f"| {r['archive_sessions']} | {r['align_against_archive_s']:.1f} ({r['last_state'].split('_')[-1].lower()}) "
-              f"| {r['scans_per_s']:.1f} | {r['images_per_s']:.1f} | {r['upload_mb_per_s']:.1f} | "
-              f"{per / 1e6:.1f} MB | {r['raw_bytes_per_session'] / 1e6:.1f} MB | {r['peak_rss_mb']:.0f} |")
+        print(f"| {r['archive_sessions']} | {r['align_s']:.1f} ({r['state'].split('_')[-1].lower()}) | "
+              f"{r['align_s'] / first:.2f} | {r['archive_file_bytes'] / 1e6:.1f} | {per / 1e6:.2f} | "
+              f"{r['peak_rss_mb']:.0f} |")
     print(f"\nraw: {out}/server_bench.json")
 
 
