@@ -269,9 +269,19 @@ Result<ArchiveAlignment> AlignInArchive(Archive& archive, std::int64_t session_i
   out.record.method = MethodName(options.pipeline.method);
   VLMA_ASSIGN_OR_RETURN(std::vector<SessionRecord> sessions, archive.ListSessions(asset.id));
   std::vector<SessionRecord> placed;
+  const auto& chosen = options.reference_session_ids;
   for (const auto& s : sessions) {
-    if (s.id != session_id && (s.alignment_state == AlignmentState::kRoot || s.alignment_state == AlignmentState::kAligned)) {
+    const bool is_placed = s.alignment_state == AlignmentState::kRoot || s.alignment_state == AlignmentState::kAligned;
+    if (s.id != session_id && is_placed &&
+        (chosen.empty() || std::find(chosen.begin(), chosen.end(), s.id) != chosen.end())) {
       placed.push_back(s);
+    }
+  }
+  for (std::int64_t id : chosen) {
+    const auto found = std::find_if(placed.begin(), placed.end(), [id](const SessionRecord& s) { return s.id == id; });
+    if (found == placed.end()) {
+      return InvalidArgument("reference session " + std::to_string(id) + " is not a placed (root or aligned) session of asset '" +
+                             asset.name + "' other than " + std::to_string(session_id));
     }
   }
   if (placed.empty()) {

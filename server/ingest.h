@@ -64,6 +64,9 @@ Result<SessionIndex> ArchivedIndex(Archive& archive, std::int64_t session_id, bo
 
 struct ArchiveAlignOptions {
   PipelineOptions pipeline;
+  /// Align against these sessions only (each must be kRoot or kAligned in the same asset);
+  /// empty = every such session of the asset.
+  std::vector<std::int64_t> reference_session_ids;
   Status Validate() const { return pipeline.Validate(); }
 };
 
@@ -74,10 +77,12 @@ struct ArchiveAlignment {
 };
 
 /// Aligns session `session_id` into its asset's frame against every other session of the
-/// asset in state kRoot or kAligned. Does not write to the archive. No such session:
-/// record.state = kNoOverlap with a message (ok result). `cancel` (optional) is polled
+/// asset in state kRoot or kAligned (or the chosen ones). Does not write to the archive. No
+/// such session: record.state = kNoOverlap with a message (ok result). `cancel` (optional) is polled
 /// between stages and between registrations: when set the call returns CANCELLED.
-/// Errors: unknown id (NOT_FOUND); the session is the asset's root (FAILED_PRECONDITION).
+/// Errors: unknown id (NOT_FOUND); the session is the asset's root (FAILED_PRECONDITION); a
+/// chosen reference that is the session itself, of another asset or not placed
+/// (INVALID_ARGUMENT naming it).
 Result<ArchiveAlignment> AlignInArchive(Archive& archive, std::int64_t session_id,
                                         const ArchiveAlignOptions& options,
                                         const PipelineProgress& progress = {},

@@ -205,7 +205,7 @@ Result<JobRecord> JobRunner::Submit(const v1::AlignSessionRequest& request) {
   }
   if (params.options().reference_session_ids_size() > 0) {
     VLMA_ASSIGN_OR_RETURN(const std::vector<SessionRecord> all, archive_->ListSessions(asset.id));
-    std::set<std::int64_t> placed, asked;
+    std::set<std::int64_t> placed;
     for (const auto& s : all) {
       if (s.id != sid && (s.alignment_state == AlignmentState::kRoot || s.alignment_state == AlignmentState::kAligned)) {
         placed.insert(s.id);
@@ -220,12 +220,6 @@ Result<JobRecord> JobRunner::Submit(const v1::AlignSessionRequest& request) {
         return FailedPrecondition("options.reference_session_ids: " + rname + " is " +
                                   AlignmentStateName(r.alignment_state) + ", not root or aligned");
       }
-      asked.insert(ref);
-    }
-    if (asked != placed) {
-      return InvalidArgument(
-          "options.reference_session_ids: choosing a subset of the placed sessions is not supported yet; leave it "
-          "empty to align against every root/aligned session of the asset");
     }
   }
   const std::string json = AlignParamsToJson(params);
@@ -376,6 +370,8 @@ void JobRunner::Run(std::int64_t job_id) {
   };
   ArchiveAlignOptions align;
   align.pipeline = *pipeline;
+  align.reference_session_ids.assign(params->options().reference_session_ids().begin(),
+                                     params->options().reference_session_ids().end());
   Result<ArchiveAlignment> result = AlignInArchive(*archive_, job.session_id, align, progress, cancel.get());
 
   bool by_user = false;

@@ -1198,6 +1198,94 @@ TEST(Jobs, CancelRunningJobKeepsTheEarlierAlignment) {
   fs::remove_all(dir);
 }
 
+TEST(Jobs, AlignAgainstChosenReferencesOnly) {
+  const fs::path dir = AlignedCopy("chosen");
+  auto server = Server::Start(dir);
+  ASSERT_NE(server, nullptr);
+  Stub& stub = server->stub();
+  const std::int64_t s1 = SessionId(stub, "s1"), s2 = SessionId(stub, "s2");
+  const auto align = [&](std::vector<std::int64_t> refs, grpc::Status* st) {
+    v1::AlignSessionRequest r;
+    r.set_session_id(s2);
+    for (std::int64_t id : refs) r.mutable_options()->add_reference_session_ids(id);
+    v1::Job j;
+    *st = stub.AlignSession(Ctx().get(), r, &j);
+    return j;
+  };
+  grpc::Status st;
+  align({s2}, &st);
+  EXPECT_EQ(st.error_code(), grpc::StatusCode::INVALID_ARGUMENT) << st.error_message();
+  align({987654}, &st);
+  EXPECT_EQ(st.error_code(), grpc::StatusCode::NOT_FOUND) << st.error_message();
+  const v1::Job job = align({s1}, &st);
+  ASSERT_TRUE(st.ok()) << st.error_message();
+  const v1::Job done = WatchToEnd(stub, job.job_id());
+  ASSERT_EQ(done.state(), v1::JOB_STATE_SUCCEEDED) << done.message();
+  v1::GetAlignmentRequest ar;
+  ar.set_session_id(s2);
+  v1::Alignment a;
+  ASSERT_TRUE(stub.GetAlignment(Ctx().get(), ar, &a).ok());
+  EXPECT_EQ(a.state(), v1::SESSION_STATE_ALIGNED) << a.message();
+  EXPECT_EQ(a.job_id(), job.job_id());
+  ASSERT_FALSE(a.relative().empty());
+  for (const auto& r : a.relative()) EXPECT_EQ(r.reference_session_id(), s1);
+  ASSERT_GT(a.matches_size(), 0);
+  for (const auto& m : a.matches()) EXPECT_EQ(m.reference_session_id(), s1);
+  server.reset();
+  fs::remove_all(dir);
+}
+
+TEST(Jobs, ASessionOfAnotherStructureEndsNoOverlapStoredNotForced) {
+  const fs::path foreign = FreshDir("foreign_sim");
+  sim::SimOptions o = SimSet();
+  o.sessions = 2;
+  o.duration = 10;
+  o.routes = {sim::RouteMode::kSame};
+  o.foreign = true;  // session_1 is of a different bridge
+  o.out = foreign;
+  ASSERT_TRUE(sim::Simulate(o).ok());
+  const fs::path dir = AlignedCopy("foreign");
+  auto server = Server::Start(dir);
+  ASSERT_NE(server, nullptr);
+  Stub& stub = server->stub();
+  const Uploaded u = UploadChunked(stub, kAsset, "elsewhere", TarOf(foreign / "session_1"));
+  ASSERT_TRUE(u.status.ok()) << u.status.error_message();
+  const std::int64_t id = u.session.session_id();
+  grpc::Status st;
+  const v1::Job job = Align(stub, id, &st);
+  ASSERT_TRUE(st.ok()) << st.error_message();
+  const v1::Job done = WatchToEnd(stub, job.job_id());
+  EXPECT_EQ(done.state(), v1::JOB_STATE_SUCCEEDED) << done.message();  // the job ran; its answer is "no overlap"
+  v1::GetAlignmentRequest ar;
+  ar.set_session_id(id);
+  v1::Alignment a;
+  ASSERT_TRUE(stub.GetAlignment(Ctx().get(), ar, &a).ok());
+  EXPECT_EQ(a.state(), v1::SESSION_STATE_NO_OVERLAP);
+  EXPECT_FALSE(a.message().empty());
+  EXPECT_EQ(a.samples_size(), 0) << "no transform is stored for a session that does not overlap";
+  EXPECT_GT(a.matches_size(), 0) << "the rejected candidates are kept for inspection";
+  Export(stub, id, "asset", &st);
+  EXPECT_EQ(st.error_code(), grpc::StatusCode::FAILED_PRECONDITION) << st.error_message();
+  Export(stub, id, "session", &st);
+  EXPECT_TRUE(st.ok()) << "its own trajectory is still there: " << st.error_message();
+  // It observes nothing in the asset frame, while the aligned sessions still do.
+  v1::FindObservationsRequest fo;
+  fo.set_asset(kAsset);
+  const auto s0 = Export(stub, SessionId(stub, "s0"), "asset");
+  ASSERT_GT(s0.samples_size(), 0);
+  fo.set_x(s0.samples(0).pose().x());
+  fo.set_y(s0.samples(0).pose().y());
+  fo.set_z(s0.samples(0).pose().z());
+  fo.set_radius_m(5.0);
+  v1::FindObservationsResponse fr;
+  ASSERT_TRUE(stub.FindObservations(Ctx().get(), fo, &fr).ok());
+  EXPECT_GE(fr.observations_size(), 1);
+  for (const auto& ob : fr.observations()) EXPECT_NE(ob.session_id(), id);
+  server.reset();
+  fs::remove_all(dir);
+  fs::remove_all(foreign);
+}
+
 TEST(Jobs, RunningJobIsInterruptedByARestartAndCanBeRerun) {
   const fs::path dir = AlignedCopy("interrupt");
   auto server = Server::Start(dir);
