@@ -236,7 +236,9 @@ AlignmentQuality Quality(const AlignmentResult& r) {
   q.num_relative_poses = static_cast<int>(r.relative.size());
   q.spline_iterations = r.spline_summary.iterations;
   q.total_ms = Finite(r.total_ms);
-  for (const auto& s : r.stages) {
+  for (size_t i = 0; i < r.stages.size(); ++i) {
+    const StageReport& s = r.stages[i];
+    q.figures["stage." + s.name + ".order"] = static_cast<double>(i);
     q.figures["stage." + s.name + ".in"] = static_cast<double>(s.in);
     q.figures["stage." + s.name + ".out"] = static_cast<double>(s.out);
     q.figures["stage." + s.name + ".ms"] = Finite(s.time_ms);

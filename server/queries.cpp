@@ -149,30 +149,26 @@ double Figure(const AlignmentQuality& q, const std::string& key, double fallback
   return it == q.figures.end() ? fallback : it->second;
 }
 
-/// Stage reports stored as figures "stage.<name>.{in,out,ms}", in pipeline order (stages
-/// the engine does not name below come last, by name).
+/// Stage reports stored as figures "stage.<name>.{order,in,out,ms}", in the engine's order
+/// (alignments stored without "order" come by name).
 void AddStages(const AlignmentQuality& q, v1::Alignment* out) {
-  static const std::vector<std::string> kOrder = {"features", "scancontext", "keyframes", "vpr", "verify",
-                                                  "lpr", "register", "filter", "trajectory"};
-  std::map<std::string, v1::StageReport> stages;
+  std::map<std::string, std::pair<double, v1::StageReport>> stages;  // name -> (order, report)
   for (const auto& [key, value] : q.figures) {
     if (key.rfind("stage.", 0) != 0) continue;
     const size_t dot = key.rfind('.');
     if (dot <= 6) continue;
     const std::string name = key.substr(6, dot - 6), field = key.substr(dot + 1);
-    v1::StageReport& s = stages[name];
+    auto& [order, s] = stages.try_emplace(name, 1e9, v1::StageReport{}).first->second;
     s.set_name(name);
+    if (field == "order") order = value;
     if (field == "in") s.set_in(static_cast<std::int64_t>(value));
     if (field == "out") s.set_out(static_cast<std::int64_t>(value));
     if (field == "ms") s.set_time_ms(value);
   }
-  for (const std::string& name : kOrder) {
-    auto it = stages.find(name);
-    if (it == stages.end()) continue;
-    *out->add_stages() = it->second;
-    stages.erase(it);
-  }
-  for (const auto& [name, s] : stages) *out->add_stages() = s;
+  std::vector<std::pair<double, v1::StageReport>> sorted;
+  for (auto& [name, entry] : stages) sorted.push_back(std::move(entry));
+  std::stable_sort(sorted.begin(), sorted.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
+  for (auto& [order, s] : sorted) *out->add_stages() = std::move(s);
 }
 
 Trajectory IdentitySamples(const Trajectory& t) {

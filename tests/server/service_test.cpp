@@ -1019,6 +1019,14 @@ TEST(EndToEnd, UploadAlignQueryExportAndRestart) {
     EXPECT_GE(a.quality().relative_poses(), 2);
     EXPECT_GE(a.quality().accepted_matches(), 2);
     EXPECT_GE(a.stages_size(), 5);
+    std::vector<std::string> names;
+    for (const auto& stage : a.stages()) names.push_back(stage.name());
+    const auto pos = [&names](const std::string& n) {
+      return static_cast<size_t>(std::find(names.begin(), names.end(), n) - names.begin());
+    };
+    EXPECT_TRUE(pos("vpr") < pos("verify") && pos("verify") < pos("lpr_retrieval") && pos("lpr") < pos("register") &&
+                pos("register") < pos("filter") && pos("filter") < pos("trajectory") && pos("trajectory") < names.size())
+        << "stages out of the engine's order: " << ::testing::PrintToString(names);
     EXPECT_GT(a.quality().total_ms(), 0);
   }
   v1::GetAlignmentRequest root_req;
