@@ -34,6 +34,7 @@
 #include <vector>
 
 #include "align/aggregate.h"
+#include "bench/flags.h"
 #include "core/se3.h"
 #include "io/pointcloud.h"
 #include "io/session.h"
@@ -58,33 +59,20 @@ void Usage() {
 }
 
 bool ParseArgs(int argc, char** argv, Args* a) {
-  for (int i = 1; i < argc; ++i) {
-    const std::string flag = argv[i];
-    if (flag == "--help" || flag == "-h") return false;
-    if (i + 1 >= argc) {
-      std::cerr << "missing value for " << flag << "\n";
-      return false;
-    }
-    const std::string v = argv[++i];
-    try {
-      if (flag == "--reference") a->reference = v;
-      else if (flag == "--target") a->target = v;
-      else if (flag == "--out") a->out = v;
-      else if (flag == "--radius") a->radius = std::stoi(v);
-      else if (flag == "--voxel") a->voxel = std::stod(v);
-      else if (flag == "--max-yaw") a->max_yaw_deg = std::stod(v);
-      else if (flag == "--max-distance") a->max_distance_m = std::stod(v);
-      else if (flag == "--reference-time") a->reference_time_s = std::stod(v);
-      else if (flag == "--target-time") a->target_time_s = std::stod(v);
-      else {
-        std::cerr << "unknown flag " << flag << "\n";
-        return false;
-      }
-    } catch (const std::exception&) {
-      std::cerr << "bad value '" << v << "' for " << flag << "\n";
-      return false;
-    }
-  }
+  const bool parsed = vlma::bench::ParseFlagPairs(argc, argv, [&](const std::string& flag, const std::string& v) {
+    if (flag == "--reference") a->reference = v;
+    else if (flag == "--target") a->target = v;
+    else if (flag == "--out") a->out = v;
+    else if (flag == "--radius") a->radius = std::stoi(v);
+    else if (flag == "--voxel") a->voxel = std::stod(v);
+    else if (flag == "--max-yaw") a->max_yaw_deg = std::stod(v);
+    else if (flag == "--max-distance") a->max_distance_m = std::stod(v);
+    else if (flag == "--reference-time") a->reference_time_s = std::stod(v);
+    else if (flag == "--target-time") a->target_time_s = std::stod(v);
+    else return false;
+    return true;
+  });
+  if (!parsed) return false;
   if (a->reference.empty() || a->target.empty() || a->out.empty()) {
     std::cerr << "--reference, --target and --out are required\n";
     return false;

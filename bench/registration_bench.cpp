@@ -35,6 +35,7 @@
 
 #include "align/gicp.h"
 #include "align/voxel.h"
+#include "bench/flags.h"
 #include "core/se3.h"
 #include "io/pointcloud.h"
 #include "tests/registration/synthetic_scene.h"
@@ -108,37 +109,24 @@ void Usage() {
 
 bool ParseArgs(int argc, char** argv, Args* args) {
   if (const char* env = std::getenv("VLMA_REAL_DATA")) args->data = env;
-  for (int i = 1; i < argc; ++i) {
-    const std::string flag = argv[i];
-    if (flag == "--help" || flag == "-h") return false;
-    if (i + 1 >= argc) {
-      std::cerr << "missing value for " << flag << "\n";
-      return false;
-    }
-    const std::string value = argv[++i];
-    try {
-      if (flag == "--data") args->data = value;
-      else if (flag == "--voxel") args->voxel = std::stod(value);
-      else if (flag == "--repeat") args->repeat = std::stoi(value);
-      else if (flag == "--max-corr") args->max_corr = std::stod(value);
-      else if (flag == "--max-iter") args->max_iter = std::stoi(value);
-      else if (flag == "--neighbors") args->neighbors = std::stoi(value);
-      else if (flag == "--source") args->source = value;
-      else if (flag == "--target") args->target = value;
-      else if (flag == "--truth") args->truth = value;
-      else if (flag == "--guess") args->guess = value;
-      else if (flag == "--guess-file") args->guess_file = value;
-      else if (flag == "--label") args->label = value;
-      else if (flag == "--json") args->json = value;
-      else {
-        std::cerr << "unknown flag " << flag << "\n";
-        return false;
-      }
-    } catch (const std::exception&) {
-      std::cerr << "bad value '" << value << "' for " << flag << "\n";
-      return false;
-    }
-  }
+  const bool parsed = vlma::bench::ParseFlagPairs(argc, argv, [&](const std::string& flag, const std::string& value) {
+    if (flag == "--data") args->data = value;
+    else if (flag == "--voxel") args->voxel = std::stod(value);
+    else if (flag == "--repeat") args->repeat = std::stoi(value);
+    else if (flag == "--max-corr") args->max_corr = std::stod(value);
+    else if (flag == "--max-iter") args->max_iter = std::stoi(value);
+    else if (flag == "--neighbors") args->neighbors = std::stoi(value);
+    else if (flag == "--source") args->source = value;
+    else if (flag == "--target") args->target = value;
+    else if (flag == "--truth") args->truth = value;
+    else if (flag == "--guess") args->guess = value;
+    else if (flag == "--guess-file") args->guess_file = value;
+    else if (flag == "--label") args->label = value;
+    else if (flag == "--json") args->json = value;
+    else return false;
+    return true;
+  });
+  if (!parsed) return false;
   if (args->repeat < 1 || !(args->voxel > 0.0)) {
     std::cerr << "--repeat must be >= 1 and --voxel > 0\n";
     return false;

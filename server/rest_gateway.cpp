@@ -879,19 +879,15 @@ HttpResponse RestGateway::Handle(const HttpRequest& http) const {
   return r;
 }
 
-HttpResponse RestGateway::Call(const Route& route, std::unique_ptr<pb::Message> request,
-                               const HttpRequest& http) const {
-  const auto start = Clock::now();
-  grpc::ClientContext ctx;
-  PrepareContext(&ctx, http);
+grpc::Status GenericUnaryCall(const std::shared_ptr<grpc::Channel>& channel, grpc::ClientContext* ctx,
+                              const std::string& method, const grpc::ByteBuffer& request, grpc::ByteBuffer* reply) {
   grpc::CompletionQueue cq;
-  grpc::GenericStub stub(channel_);
-  grpc::ByteBuffer reply;
+  grpc::GenericStub stub(channel);
   grpc::Status status;
   {
-    auto call = stub.PrepareUnaryCall(&ctx, route.info.grpc_method, ToByteBuffer(*request), &cq);
+    auto call = stub.PrepareUnaryCall(ctx, method, request, &cq);
     call->StartCall();
-    call->Finish(&reply, &status, &reply);
+    call->Finish(reply, &status, reply);
     void* tag = nullptr;
     bool ok = false;
     cq.Next(&tag, &ok);
@@ -901,6 +897,16 @@ HttpResponse RestGateway::Call(const Route& route, std::unique_ptr<pb::Message> 
   bool ok = false;
   while (cq.Next(&tag, &ok)) {
   }
+  return status;
+}
+
+HttpResponse RestGateway::Call(const Route& route, std::unique_ptr<pb::Message> request,
+                               const HttpRequest& http) const {
+  const auto start = Clock::now();
+  grpc::ClientContext ctx;
+  PrepareContext(&ctx, http);
+  grpc::ByteBuffer reply;
+  const grpc::Status status = GenericUnaryCall(channel_, &ctx, route.info.grpc_method, ToByteBuffer(*request), &reply);
   const double seconds = std::chrono::duration<double>(Clock::now() - start).count();
   rpc_metrics_.Record("rest", route.info.grpc_method, GrpcCodeName(status.error_code()), seconds);
   if (!status.ok()) return ErrorResponse(status.error_code(), status.error_message());

@@ -32,6 +32,7 @@
 /// Create. Ownership: the gateway shares `channel`; `metrics` (optional) must outlive it.
 
 #include <grpcpp/channel.h>
+#include <grpcpp/support/status.h>
 
 #include <chrono>
 #include <memory>
@@ -42,6 +43,11 @@
 
 #include "core/status.h"
 #include "server/metrics.h"
+
+namespace grpc {
+class ByteBuffer;
+class ClientContext;
+}  // namespace grpc
 
 namespace google::protobuf {
 class Message;
@@ -110,6 +116,12 @@ struct RouteInfo {
   std::string body;           ///< "", "*" or a field name
   bool server_streaming = false;
 };
+
+/// One blocking unary call of `method` ("/pkg.Service/Method") through a generic stub on
+/// `channel`, with its own completion queue (drained before returning). The reply's bytes
+/// land in `reply`; the call's status is returned. Thread-safe (no shared state).
+grpc::Status GenericUnaryCall(const std::shared_ptr<grpc::Channel>& channel, grpc::ClientContext* ctx,
+                              const std::string& method, const grpc::ByteBuffer& request, grpc::ByteBuffer* reply);
 
 /// Chunks of a server-streaming reply, each one JSON object without the newline.
 /// Destroying the stream cancels the call if it is still running. Not thread-safe: one

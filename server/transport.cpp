@@ -84,29 +84,13 @@ class MetricsInterceptorFactory final
 /// grpc.health.v1.Health/Check for service "" (an empty HealthCheckRequest); the reply's
 /// field 1 is the status enum, 1 = SERVING.
 bool HealthCheck(const std::shared_ptr<grpc::Channel>& channel) {
-  grpc::GenericStub stub(channel);
   grpc::ClientContext ctx;
   ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(2));
   ctx.AddMetadata(kGatewayMetadataKey, "healthz");  // an internal probe: not in the RPC metrics
-  grpc::CompletionQueue cq;
+  grpc::Slice empty("", 0);
+  const grpc::ByteBuffer request(&empty, 1);  // an empty HealthCheckRequest
   grpc::ByteBuffer reply;
-  grpc::Status status;
-  {
-    grpc::ByteBuffer request;  // empty message
-    grpc::Slice empty("", 0);
-    request = grpc::ByteBuffer(&empty, 1);
-    auto call = stub.PrepareUnaryCall(&ctx, "/grpc.health.v1.Health/Check", request, &cq);
-    call->StartCall();
-    call->Finish(&reply, &status, &reply);
-    void* tag = nullptr;
-    bool ok = false;
-    cq.Next(&tag, &ok);
-  }
-  cq.Shutdown();
-  void* tag = nullptr;
-  bool ok = false;
-  while (cq.Next(&tag, &ok)) {
-  }
+  const grpc::Status status = GenericUnaryCall(channel, &ctx, "/grpc.health.v1.Health/Check", request, &reply);
   if (!status.ok()) return false;
   std::vector<grpc::Slice> slices;
   if (!reply.Dump(&slices).ok()) return false;
