@@ -110,6 +110,9 @@ AlignmentServiceImpl::AlignmentServiceImpl(ServerOptions options)
 Result<std::unique_ptr<AlignmentServiceImpl>> AlignmentServiceImpl::Create(const ServerOptions& options) {
   VLMA_RETURN_IF_ERROR(options.Validate());
   std::unique_ptr<AlignmentServiceImpl> s(new AlignmentServiceImpl(options));
+  std::error_code ec;
+  fs::create_directories(options.data_dir, ec);
+  if (ec) return Internal("cannot create the data directory " + options.data_dir.string() + ": " + ec.message());
   VLMA_ASSIGN_OR_RETURN(s->archive_, Archive::Open(options.data_dir / "archive.db", options.archive));
 
   UploadOptions u;
