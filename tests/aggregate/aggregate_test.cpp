@@ -20,19 +20,14 @@
 #include "core/se3.h"
 #include "io/session.h"
 #include "sim/simulator.h"
+#include "tests/test_util.h"
 
 namespace vlma {
 namespace {
 
 namespace fs = std::filesystem;
 
-fs::path TempDir(const std::string& name) {
-  const fs::path p =
-      fs::temp_directory_path() / ("vlma_aggregate_test_" + name + "_" + std::to_string(::getpid()));
-  fs::remove_all(p);
-  fs::create_directories(p);
-  return p;
-}
+fs::path TempDir(const std::string& name) { return test::FreshTempDir("aggregate_test", name); }
 
 double Median(std::vector<double> v) {
   if (v.empty()) return std::numeric_limits<double>::quiet_NaN();

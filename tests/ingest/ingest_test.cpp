@@ -11,24 +11,14 @@
 #include "align/metrics.h"
 #include "server/ingest.h"
 #include "sim/simulator.h"
+#include "tests/test_util.h"
 
 namespace vlma {
 namespace {
 
 namespace fs = std::filesystem;
 
-fs::path TempDir(const std::string& name) {
-  const fs::path p = fs::temp_directory_path() / ("vlma_ingest_test_" + name + "_" + std::to_string(::getpid()));
-  fs::remove_all(p);
-  fs::create_directories(p);
-  return p;
-}
-
-Session Load(const fs::path& dir) {
-  auto s = LoadSession(dir);
-  EXPECT_TRUE(s.ok()) << s.status().ToString();
-  return s.ok() ? *s : Session{};
-}
+fs::path TempDir(const std::string& name) { return test::FreshTempDir("ingest_test", name); }
 
 /// The session's trajectory placed by its stored alignment: T_asset_session(t) T_world_lidar(t).
 Trajectory InAsset(const Trajectory& own, const AlignmentRecord& a) {
@@ -58,7 +48,7 @@ TEST(ArchiveAlignment, ChainOfThreeLandsInTheAssetFrame) {
   o.chain = true;
   o.out = dir / "sim";
   ASSERT_TRUE(sim::Simulate(o).ok());
-  const Session s0 = Load(o.out / "session_0"), s1 = Load(o.out / "session_1"), s2 = Load(o.out / "session_2");
+  const Session s0 = test::LoadOrFail(o.out / "session_0"), s1 = test::LoadOrFail(o.out / "session_1"), s2 = test::LoadOrFail(o.out / "session_2");
 
   auto opened = Archive::Open(dir / "archive.db");
   ASSERT_TRUE(opened.ok()) << opened.status().ToString();

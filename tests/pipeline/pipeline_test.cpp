@@ -10,23 +10,14 @@
 #include "align/pipeline.h"
 #include "io/session.h"
 #include "sim/simulator.h"
+#include "tests/test_util.h"
 
 namespace vlma {
 namespace {
 
 namespace fs = std::filesystem;
 
-fs::path TempDir(const std::string& name) {
-  const fs::path p = fs::temp_directory_path() / ("vlma_pipeline_test_" + name + "_" + std::to_string(::getpid()));
-  fs::remove_all(p);
-  return p;
-}
-
-Session Load(const fs::path& dir) {
-  auto s = LoadSession(dir);
-  EXPECT_TRUE(s.ok()) << s.status().ToString();
-  return *s;
-}
+fs::path TempDir(const std::string& name) { return test::FreshTempDir("pipeline_test", name); }
 
 double Ate(const AlignmentResult& r, const Session& ref, const Session& tgt) {
   auto ate = ComputeAlignedAte(r.aligned, *tgt.ground_truth, ref.trajectory, *ref.ground_truth);
@@ -59,7 +50,7 @@ class BridgeSessions : public ::testing::Test {
 fs::path* BridgeSessions::dir_ = nullptr;
 
 TEST_F(BridgeSessions, ReverseRouteAlignsNonRigidlyWithinTenCentimetres) {
-  const Session ref = Load(*dir_ / "session_0"), tgt = Load(*dir_ / "session_1");
+  const Session ref = test::LoadOrFail(*dir_ / "session_0"), tgt = test::LoadOrFail(*dir_ / "session_1");
   PipelineOptions o;
   auto r = AlignSessions(ref, tgt, o);
   ASSERT_TRUE(r.ok()) << r.status().ToString();
@@ -80,7 +71,7 @@ TEST_F(BridgeSessions, ReverseRouteAlignsNonRigidlyWithinTenCentimetres) {
 }
 
 TEST_F(BridgeSessions, ForeignStructureIsNoOverlap) {
-  const Session ref = Load(*dir_ / "session_0"), tgt = Load(*dir_ / "session_2");
+  const Session ref = test::LoadOrFail(*dir_ / "session_0"), tgt = test::LoadOrFail(*dir_ / "session_2");
   auto r = AlignSessions(ref, tgt, PipelineOptions{});
   ASSERT_TRUE(r.ok()) << r.status().ToString();
   EXPECT_EQ(r->status, AlignmentResult::Status::kNoOverlap) << r->message;
@@ -88,7 +79,7 @@ TEST_F(BridgeSessions, ForeignStructureIsNoOverlap) {
 }
 
 TEST_F(BridgeSessions, WholeMapGicpFailsAtLargeOffsetsAndSaysSo) {
-  const Session ref = Load(*dir_ / "session_0"), tgt = Load(*dir_ / "session_1");
+  const Session ref = test::LoadOrFail(*dir_ / "session_0"), tgt = test::LoadOrFail(*dir_ / "session_1");
   const double offset = (ref.trajectory.poses.front() * ref.ground_truth->poses.front().inverse()).inverse().translation().norm();
   PipelineOptions o;
   o.method = Method::kGicp;
@@ -103,7 +94,7 @@ TEST_F(BridgeSessions, WholeMapGicpFailsAtLargeOffsetsAndSaysSo) {
 }
 
 TEST_F(BridgeSessions, WholeMapGicpAlignsWhenTheMapsCoincide) {
-  const Session ref = Load(*dir_ / "session_0");
+  const Session ref = test::LoadOrFail(*dir_ / "session_0");
   PipelineOptions o;
   o.method = Method::kGicp;
   auto r = AlignSessions(ref, ref, o);
@@ -123,7 +114,7 @@ TEST_F(BridgeSessions, VisionMethodsNeedImagesLidarOnlyWorksWithLma) {
   o.write_images = false;
   o.out = dir;
   ASSERT_TRUE(sim::Simulate(o).ok());
-  const Session ref = Load(dir / "session_0"), tgt = Load(dir / "session_1");
+  const Session ref = test::LoadOrFail(dir / "session_0"), tgt = test::LoadOrFail(dir / "session_1");
   PipelineOptions p;
   auto bad = AlignSessions(ref, tgt, p);
   EXPECT_FALSE(bad.ok());
@@ -166,7 +157,7 @@ TEST(PipelineForeign, NoOverlapOverTenSeeds) {
     o.focal = 300;
     o.out = dir;
     ASSERT_TRUE(sim::Simulate(o).ok());
-    const Session ref = Load(dir / "session_0"), tgt = Load(dir / "session_1");
+    const Session ref = test::LoadOrFail(dir / "session_0"), tgt = test::LoadOrFail(dir / "session_1");
     auto r = AlignSessions(ref, tgt, PipelineOptions{});
     ASSERT_TRUE(r.ok()) << r.status().ToString();
     ++total;
