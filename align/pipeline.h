@@ -22,101 +22,17 @@
 /// the reference + AlignToReferences with one reference whose frame is its own world.
 /// Thread safety: both are reentrant; they use options.num_threads internally.
 
-#include <atomic>
 #include <cstdint>
-#include <functional>
 #include <span>
 #include <string>
 #include <vector>
 
-#include "align/aggregate.h"
-#include "align/depth_guess.h"
-#include "align/features.h"
-#include "align/gicp.h"
-#include "align/keyframes.h"
-#include "align/relative_filter.h"
-#include "align/scancontext.h"
-#include "align/spline.h"
-#include "align/verify.h"
-#include "align/vocabulary.h"
+#include "align/pipeline_options.h"
+#include "align/session_index.h"
 #include "core/status.h"
 #include "io/session.h"
 
 namespace vlma {
-
-enum class Method { kVlma, kVlmaRigid, kVma, kLma, kGicp };
-const char* MethodName(Method m);  ///< "vlma", "vlma-rigid", "vma", "lma", "gicp"
-Result<Method> ParseMethod(const std::string& name);
-
-/// The paper's registration resolution: aggregates at 0.15 m voxels.
-inline AggregateOptions PipelineAggregateDefaults() {
-  AggregateOptions a;
-  a.voxel = 0.15;
-  return a;
-}
-
-struct PipelineOptions {
-  Method method = Method::kVlma;
-  bool scancontext_filter = true;       ///< ablation switch (vlma modes)
-  bool geometric_verification = true;   ///< ablation switch (vlma and vma)
-  /// vlma modes: also propose ScanContext ring-key retrievals (rotation invariant), so
-  /// places revisited in the opposite direction, which cameras cannot match, still get
-  /// candidates; they are checked by registration fitness and the consensus filter.
-  bool lidar_retrieval = true;
-  KeyframeOptions keyframes;
-  OrbOptions orb;
-  VocabularyOptions vocabulary;
-  size_t vpr_candidates = 1;            ///< top-k database results per target image
-  double vpr_min_score = 0.0;           ///< alpha; raw L1 scores depend on the vocabulary
-  VerifyOptions verify;
-  AggregateOptions aggregate = PipelineAggregateDefaults();  ///< R = 18, +-1 m crop, 0.15 m voxel
-  ScanContextOptions scancontext;
-  double scancontext_max_distance = 0.15;  ///< psi
-  /// Translation of the initial guess of visually verified candidates from lidar depth at
-  /// their inlier features (with the essential matrix's rotation); off = zero translation
-  /// (the paper's eq. 4.5), left to the coarse GICP.
-  bool depth_guess = true;
-  DepthGuessOptions depth;
-  /// With an agreeing depth guess, skip the coarse (4 m) GICP stage and start the fine one
-  /// from the guess.
-  bool depth_guess_skips_coarse = true;
-  GicpOptions gicp;
-  double fitness_max_distance = 1.0;    ///< m, pairs farther are outliers in the fitness check
-  /// Fitness check (the paper's xi, tightened: at 0.15 m voxels a true overlap gives
-  /// ~0.10 m mean distance with ~99 % of points within fitness_max_distance).
-  double fitness_max_mean = 0.15;       ///< m, mean inlier distance accepted
-  double fitness_min_inlier_ratio = 0.9;
-  /// Stricter check for candidates with no visual support (lidar retrieval only):
-  /// repetitive structure (girders, piers) fits "well" on the wrong bridge too.
-  double lidar_only_max_mean = 0.125;   ///< m
-  double lidar_only_min_inlier_ratio = 0.95;
-  /// R of the aggregates of the fitness check; the paper uses 2R (36), equal to
-  /// aggregate.radius reuses the registration's aggregates (much cheaper).
-  int fitness_radius = 18;
-  /// The fitness check uses every fitness_stride-th point of the target aggregate, >= 1.
-  int fitness_stride = 4;
-  /// Fine registration pairs the target aggregate's coarse (0.4 m voxel) points with the
-  /// reference aggregate at full resolution (far fewer correspondence searches, same
-  /// accuracy on the benchmark pairs); false = both at full resolution.
-  bool coarse_registration_source = true;
-  /// Every scan is downsampled to this voxel as it is loaded (before aggregation), m; 0 = no.
-  double scan_voxel = 0.05;
-  /// Aggregates (with their GICP data, a few MB each) kept per session, >= 1.
-  size_t aggregate_capacity = 32;
-  RelativeFilterOptions filter;
-  SplineFitOptions spline;
-  int min_relative_poses = 2;           ///< fewer consistent poses: no_overlap
-  double lma_stride_s = 1.0;            ///< lma: one target query aggregate per this many s
-  /// At most one visual and one lidar candidate registered per this many s of target time:
-  /// one relative pose per 2 s knot interval fixes the spline; denser costs registrations.
-  double registration_stride_s = 2.0;
-  int num_threads = 2;
-  /// Optional stop flag, not owned (must outlive the call): once it reads true the call
-  /// skips the remaining registrations and returns CANCELLED.
-  const std::atomic<bool>* cancel = nullptr;
-
-  Status Validate() const;
-};
 
 /// One candidate match and every stage's verdict on it (a row of matches.csv).
 struct MatchCandidate {
@@ -156,12 +72,6 @@ struct MatchCandidate {
   std::string verdict;           ///< the first stage that rejected it, "thinned", or "accepted"
 };
 
-struct StageReport {
-  std::string name;
-  size_t in = 0, out = 0;   ///< candidates entering / passing the stage
-  double time_ms = 0;
-};
-
 struct AlignmentResult {
   enum class Status { kAligned, kNoOverlap };
   Status status = Status::kNoOverlap;
@@ -177,57 +87,6 @@ struct AlignmentResult {
   size_t reference_keyframes = 0, target_queries = 0, vocabulary_words = 0;
   double total_ms = 0;
 };
-
-/// stage name, fraction of the whole job done [0, 1].
-using PipelineProgress = std::function<void(const std::string& stage, double fraction)>;
-
-// ------------------------------------------------------------------ session indexes
-
-/// One image of a session's index: ORB features and (once a vocabulary is applied) BoW.
-struct IndexedImage {
-  size_t image = 0;        ///< index into session.images
-  TimeNs stamp = 0;
-  bool reference = false;  ///< a place-recognition keyframe (2 m / 45 deg): database entry
-  bool query = false;      ///< a rate-limited (<= 5 Hz) query image
-  Features features;
-  BowVector bow;           ///< empty until ApplyVocabulary
-};
-
-/// One ScanContext of a session's index, of the 2R+1 aggregate around `scan`.
-struct IndexedScan {
-  size_t scan = 0;         ///< index into session.scans (the aggregate's middle scan)
-  TimeNs stamp = 0;        ///< session.scans[scan].stamp
-  bool reference = false;  ///< a scan keyframe (motion rule): ScanContext index entry
-  bool query = false;      ///< a lidar query (one per lma_stride_s)
-  ScanContext descriptor;
-};
-
-/// What place recognition needs of a session, computed once (the archive stores it, so a
-/// session never needs its images again). Plain value.
-struct SessionIndex {
-  std::vector<IndexedImage> images;  ///< by increasing stamp
-  std::vector<IndexedScan> scans;    ///< by increasing stamp
-  std::vector<StageReport> stages;   ///< how it was built ("features", "scancontext")
-};
-
-struct IndexOptions {
-  bool reference = true;  ///< entries for when the session is a reference
-  bool query = true;      ///< entries for when it is a target
-  bool images = true;     ///< image features (skipped when the session has no images)
-  bool scans = true;      ///< ScanContext descriptors
-};
-
-/// Builds the index of a session with options.keyframes, .orb, .aggregate, .scancontext,
-/// .lma_stride_s. Images that fail to load are skipped (counted in stages). Errors: invalid
-/// options, an empty trajectory.
-Result<SessionIndex> IndexSession(const Session& session, const PipelineOptions& options,
-                                  const IndexOptions& what = {},
-                                  const PipelineProgress& progress = {});
-
-/// Trains a vocabulary on the descriptors of the index's reference images.
-Result<Vocabulary> TrainVocabulary(const SessionIndex& index, const VocabularyOptions& options);
-/// Fills every image's BoW vector.
-void ApplyVocabulary(const Vocabulary& vocabulary, SessionIndex& index);
 
 /// One reference of AlignToReferences. Non-owning: session and index outlive the call.
 struct ReferenceSession {

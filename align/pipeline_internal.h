@@ -1,0 +1,51 @@
+#pragma once
+/// Internal to the pipeline's stage files (align/{session_index,aggregate_store,candidates,
+/// registration,baselines,pipeline}.cpp): clocks, progress and cancellation helpers shared
+/// by the stages. Not part of the engine's API; nothing outside align/ includes it.
+
+#include <algorithm>
+#include <chrono>
+#include <cstddef>
+#include <string>
+
+#include "align/pipeline_options.h"
+#include "align/session_index.h"
+#include "io/session.h"
+
+namespace vlma::stages {
+
+using Clock = std::chrono::steady_clock;
+
+inline double MsSince(Clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+}
+
+inline bool IsCancelled(const PipelineOptions& o) { return o.cancel && o.cancel->load(); }
+
+inline bool UsesImages(Method m) { return m == Method::kVlma || m == Method::kVlmaRigid || m == Method::kVma; }
+
+inline void Report(const PipelineProgress& p, const std::string& stage, double f) {
+  if (p) p(stage, f);
+}
+
+/// Maps [0, 1] of a sub-task onto [lo, hi] of the caller's progress.
+struct ProgressSpan {
+  const PipelineProgress& progress;
+  double lo = 0, hi = 1;
+  void operator()(const std::string& stage, double f) const { Report(progress, stage, lo + (hi - lo) * f); }
+};
+
+/// Stage timings accumulated over the references.
+struct StageClock {
+  size_t in = 0, out = 0;
+  double ms = 0;
+};
+
+struct SessionContext;
+
+/// IndexSession with the session's context of the call (align/session_index.h), so the
+/// aggregates described for retrieval are the ones registration later uses.
+Result<SessionIndex> IndexWith(const Session& s, SessionContext& ctx, const PipelineOptions& o, const IndexOptions& what,
+                               const PipelineProgress& progress);
+
+}  // namespace vlma::stages
