@@ -174,7 +174,7 @@ Result<AlignmentResult> AlignWith(std::span<const ReferenceSession> refs, const 
   const bool vlma_mode = o.method == Method::kVlma || o.method == Method::kVlmaRigid;
   // Place recognition: visual (vpr + verify) and lidar (ScanContext retrieval) candidates.
   if (UsesImages(o.method)) VLMA_RETURN_IF_ERROR(VisualCandidates(refs, tgt, tgt_index, o, res));
-  if (o.method == Method::kLma || (vlma_mode && o.lidar_retrieval)) VLMA_RETURN_IF_ERROR(LidarCandidates(refs, tgt_index, o, res));
+  if (UsesLidarRetrieval(o)) VLMA_RETURN_IF_ERROR(LidarCandidates(refs, tgt_index, o, res));
   Report(progress, "register", 0.1);
   const std::vector<size_t> todo = Thin(res, tgt.trajectory.begin_time(), o);
   // LPR check and map registration (+ fitness check).
@@ -241,7 +241,7 @@ Result<AlignmentResult> AlignSessions(const Session& ref, const Session& tgt, co
   // the ones the registration of lidar candidates uses.
   SessionContext ref_ctx(ref, o), tgt_ctx(tgt, o);
   const bool images = UsesImages(o.method);
-  const bool scans = o.method == Method::kLma || o.lidar_retrieval;
+  const bool scans = UsesLidarRetrieval(o);  // vma never queries ScanContext: no index
   IndexOptions what_ref{.reference = true, .query = false, .images = images, .scans = scans};
   IndexOptions what_tgt{.reference = false, .query = true, .images = images, .scans = scans};
   VLMA_ASSIGN_OR_RETURN(ref_index, IndexWith(ref, ref_ctx, o, what_ref, ProgressSpan{progress, 0.0, 0.25}));

@@ -24,6 +24,13 @@ inline bool IsCancelled(const PipelineOptions& o) { return o.cancel && o.cancel-
 
 inline bool UsesImages(Method m) { return m == Method::kVlma || m == Method::kVlmaRigid || m == Method::kVma; }
 
+/// Whether the method proposes ScanContext retrievals (lma; vlma modes unless switched off),
+/// i.e. needs the sessions' ScanContext index.
+inline bool UsesLidarRetrieval(const PipelineOptions& o) {
+  return o.method == Method::kLma ||
+         ((o.method == Method::kVlma || o.method == Method::kVlmaRigid) && o.lidar_retrieval);
+}
+
 inline void Report(const PipelineProgress& p, const std::string& stage, double f) {
   if (p) p(stage, f);
 }

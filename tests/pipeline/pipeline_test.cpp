@@ -104,6 +104,35 @@ TEST_F(BridgeSessions, WholeMapGicpAlignsWhenTheMapsCoincide) {
   EXPECT_LT(r->candidates[0].fitness_mean, 0.05);
 }
 
+// Fair baselines: each method is timed only on what it uses, so vma builds no ScanContext
+// index (it never queries one) and vlma without lidar retrieval builds none either.
+TEST_F(BridgeSessions, MethodsIndexOnlyWhatTheyUse) {
+  const Session ref = test::LoadOrFail(*dir_ / "session_0"), tgt = test::LoadOrFail(*dir_ / "session_1");
+  const auto has_stage = [](const AlignmentResult& r, const std::string& name) {
+    for (const auto& s : r.stages) {
+      if (s.name == name) return true;
+    }
+    return false;
+  };
+  PipelineOptions o;
+  o.method = Method::kVma;
+  auto vma = AlignSessions(ref, tgt, o);
+  ASSERT_TRUE(vma.ok()) << vma.status().ToString();
+  EXPECT_TRUE(has_stage(*vma, "target features"));
+  EXPECT_FALSE(has_stage(*vma, "reference scancontext"));
+  EXPECT_FALSE(has_stage(*vma, "target scancontext"));
+  EXPECT_FALSE(has_stage(*vma, "lpr_retrieval"));
+  o.method = Method::kVlma;
+  o.lidar_retrieval = false;
+  o.scancontext_filter = false;
+  o.geometric_verification = false;
+  o.registration_stride_s = 1e3;  // one registration: this test is about the index
+  auto vlma = AlignSessions(ref, tgt, o);
+  ASSERT_TRUE(vlma.ok()) << vlma.status().ToString();
+  EXPECT_FALSE(has_stage(*vlma, "target scancontext"));
+  EXPECT_FALSE(has_stage(*vlma, "lpr_retrieval"));
+}
+
 TEST_F(BridgeSessions, VisionMethodsNeedImagesLidarOnlyWorksWithLma) {
   const fs::path dir = TempDir("lidar_only");
   sim::SimOptions o;
