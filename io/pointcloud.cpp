@@ -1,6 +1,7 @@
 #include "io/pointcloud.h"
 
 #include <algorithm>
+#include <bit>
 #include <cctype>
 #include <charconv>
 #include <cmath>
@@ -40,10 +41,16 @@ Result<Bytes> ReadBinaryFile(const std::filesystem::path& path) {
   if (std::filesystem::is_directory(path, ec)) {
     return InvalidArgument(Quoted(path) + "' is a directory, expected a file");
   }
-  std::ifstream in(path, std::ios::binary);
+  std::ifstream in(path, std::ios::binary | std::ios::ate);
   if (!in) return NotFound("cannot open '" + path.string() + "'");
-  Bytes bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-  if (in.bad()) return DataLoss("error while reading '" + path.string() + "'");
+  // One read of the whole file (a byte-wise istreambuf_iterator copy cost ~1 ms per scan).
+  const std::streamoff size = in.tellg();
+  if (size < 0) return DataLoss("cannot size '" + path.string() + "'");
+  Bytes bytes(static_cast<size_t>(size));
+  in.seekg(0);
+  if (size > 0 && !in.read(reinterpret_cast<char*>(bytes.data()), size)) {
+    return DataLoss("error while reading '" + path.string() + "'");
+  }
   return bytes;
 }
 
@@ -878,8 +885,14 @@ Result<PointCloud> ReadKittiBin(const std::filesystem::path& path, CloudReadInfo
   const ScalarType f32{'F', 4};
   for (size_t i = 0; i < n; ++i) {
     const unsigned char* p = bytes.data() + 16 * i;
-    builder.Add(LoadScalar(p, f32, false), LoadScalar(p + 4, f32, false), LoadScalar(p + 8, f32, false),
-                LoadScalar(p + 12, f32, false));
+    if constexpr (std::endian::native == std::endian::little) {  // the file's order: copy
+      float v[4];
+      std::memcpy(v, p, sizeof v);
+      builder.Add(v[0], v[1], v[2], v[3]);
+    } else {
+      builder.Add(LoadScalar(p, f32, false), LoadScalar(p + 4, f32, false), LoadScalar(p + 8, f32, false),
+                  LoadScalar(p + 12, f32, false));
+    }
   }
   return builder.Take(info);
 }
