@@ -10,6 +10,7 @@
 #include <string>
 #include <utility>
 
+#include "align/voxel_hash.h"
 #include "core/se3.h"
 
 namespace vlma {
@@ -174,9 +175,7 @@ class VoxelAccumulator {
   }
 
  private:
-  static constexpr int kBits = 21;
-  static constexpr std::int64_t kOffset = std::int64_t{1} << (kBits - 1);
-  static constexpr std::uint64_t kEmpty = ~std::uint64_t{0};
+  static constexpr std::uint64_t kEmpty = voxel_hash::kEmptyKey;
   static constexpr size_t kAhead = 8;  // prefetch distance, points
   struct Bucket {
     std::uint64_t key = kEmpty;
@@ -189,21 +188,9 @@ class VoxelAccumulator {
   };
 
   bool Key(const Eigen::Vector3f& p, std::uint64_t* key) const {
-    std::uint64_t packed = 0;
-    for (int a = 0; a < 3; ++a) {
-      const double c = std::floor(static_cast<double>(p[a]) * inv_size_);
-      if (!(c >= -static_cast<double>(kOffset) && c < static_cast<double>(kOffset))) return false;
-      packed |= static_cast<std::uint64_t>(static_cast<std::int64_t>(c) + kOffset) << (kBits * a);
-    }
-    *key = packed;
-    return true;
+    return voxel_hash::VoxelKey(p, inv_size_, key);
   }
-  static size_t Hash(std::uint64_t k) {
-    k ^= k >> 33;
-    k *= 0xff51afd7ed558ccdULL;
-    k ^= k >> 33;
-    return static_cast<size_t>(k);
-  }
+  static size_t Hash(std::uint64_t k) { return voxel_hash::HashKey(k); }
   /// Slot of `key` in sums_, appending a new voxel when unseen; load factor <= 1/2.
   std::uint32_t FindOrInsert(std::uint64_t key) {
     size_t i = Hash(key) & mask_;

@@ -11,6 +11,7 @@
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 
+#include "align/gaussian_voxels.h"
 #include "core/se3.h"
 
 namespace vlma {
@@ -164,10 +165,44 @@ Matrix6d Adjoint(const Pose& T) {
   return Ad;
 }
 
+/// Pairing with a preprocessed cloud: the nearest target point (KD-tree).
+class TreePairing {
+ public:
+  explicit TreePairing(const GicpCloud& target) : target_(target) {}
+  size_t size() const { return target_.size(); }
+  const std::vector<Eigen::Vector3f>& points() const { return target_.points(); }
+  const std::vector<Eigen::Vector3f>& normals() const { return target_.normals(); }
+  double covariance_epsilon() const { return target_.covariance_epsilon(); }
+  bool Pair(const Eigen::Vector3f& q, std::uint32_t* j, float max_sq) const {
+    float d2 = 0.0f;
+    return target_.tree().NearestSearch(q, j, &d2, max_sq);
+  }
+
+ private:
+  const GicpCloud& target_;
+};
+
+/// Pairing with per-voxel Gaussians (VGICP): the voxel containing the point, one lookup.
+class VoxelPairing {
+ public:
+  explicit VoxelPairing(const GaussianVoxelMap& target) : target_(target) {}
+  size_t size() const { return target_.size(); }
+  const std::vector<Eigen::Vector3f>& points() const { return target_.means(); }
+  const std::vector<Eigen::Vector3f>& normals() const { return target_.normals(); }
+  double covariance_epsilon() const { return target_.covariance_epsilon(); }
+  bool Pair(const Eigen::Vector3f& q, std::uint32_t* j, float max_sq) const {
+    return target_.Find(q, j) && (target_.means()[*j] - q).squaredNorm() <= max_sq;
+  }
+
+ private:
+  const GaussianVoxelMap& target_;
+};
+
 /// Everything an alignment needs, shared by the passes below.
+template <class Target>
 class Problem {
  public:
-  Problem(const GicpCloud& target, const GicpCloud& source, const GicpOptions& options)
+  Problem(const Target& target, const GicpCloud& source, const GicpOptions& options)
       : target_(target),
         source_(source),
         order_(source.tree().leaf_order()),
@@ -192,17 +227,16 @@ class Problem {
       const Eigen::Vector3d q = R * source_.points()[i].cast<double>() + t;
       if (const std::int32_t previous = matches_[i]; previous != kNoMatch) {
         const auto pj = static_cast<std::uint32_t>(previous);
-        const Eigen::Vector3d e = q - target_.points()[pj].cast<double>();
+        const Eigen::Vector3d e = q - target_.points()[pj].template cast<double>();
         acc.previous_pairs_cost += e.dot(Mahalanobis(R_committed_, i, pj) * e);
       }
       std::uint32_t j = 0;
-      float d2 = 0.0f;
-      if (!target_.tree().NearestSearch(q.cast<float>(), &j, &d2, max_sq_)) {
+      if (!target_.Pair(q.cast<float>(), &j, max_sq_)) {
         pending_[i] = kNoMatch;
         return;
       }
       pending_[i] = static_cast<std::int32_t>(j);
-      const Eigen::Vector3d e = q - target_.points()[j].cast<double>();
+      const Eigen::Vector3d e = q - target_.points()[j].template cast<double>();
       acc.AddPair(q, e, Mahalanobis(R, i, j));
     });
     R_pending_ = R;
@@ -221,7 +255,7 @@ class Problem {
   /// (C_t + R C_s R^T)^-1.
   Sym3 Mahalanobis(const Eigen::Matrix3d& R, size_t i, std::uint32_t j) const {
     const Eigen::Vector3d m = R * source_.normals()[i].cast<double>();
-    const Eigen::Vector3d n = target_.normals()[j].cast<double>();
+    const Eigen::Vector3d n = target_.normals()[j].template cast<double>();
     return Inverse(CombinedCovariance(m, a_source_, n, a_target_));
   }
 
@@ -248,7 +282,7 @@ class Problem {
     return total;
   }
 
-  const GicpCloud& target_;
+  const Target& target_;
   const GicpCloud& source_;
   const std::vector<std::uint32_t>& order_;
   int threads_;
@@ -361,15 +395,19 @@ Eigen::Matrix3d GicpCloud::covariance(size_t i) const {
   return Eigen::Matrix3d::Identity() - (1.0 - epsilon_) * n * n.transpose();
 }
 
-Result<GicpResult> AlignGicp(const GicpCloud& target, const GicpCloud& source,
-                             const Pose& T_target_source_guess, const GicpOptions& options) {
+namespace {
+
+/// The Levenberg-Marquardt (or Gauss-Newton) loop of every AlignGicp form.
+template <class Target>
+Result<GicpResult> Align(const Target& target, const GicpCloud& source, const Pose& T_target_source_guess,
+                         const GicpOptions& options) {
   const Clock::time_point start = Clock::now();
   VLMA_RETURN_IF_ERROR(options.Validate());
   VLMA_RETURN_IF_ERROR(CheckCloud(target.size(), "target"));
   VLMA_RETURN_IF_ERROR(CheckCloud(source.size(), "source"));
   VLMA_RETURN_IF_ERROR(CheckGuess(T_target_source_guess));
 
-  Problem problem(target, source, options);
+  Problem<Target> problem(target, source, options);
   GicpResult result;
   Pose T = T_target_source_guess;
   double lambda = options.lm_initial_lambda;
@@ -433,6 +471,18 @@ Result<GicpResult> AlignGicp(const GicpCloud& target, const GicpCloud& source,
   result.T_target_source.linear() = Eigen::Quaterniond(T.linear()).normalized().toRotationMatrix();
   result.time_ms = MillisecondsSince(start);
   return result;
+}
+
+}  // namespace
+
+Result<GicpResult> AlignGicp(const GicpCloud& target, const GicpCloud& source,
+                             const Pose& T_target_source_guess, const GicpOptions& options) {
+  return Align(TreePairing(target), source, T_target_source_guess, options);
+}
+
+Result<GicpResult> AlignVgicp(const GaussianVoxelMap& target, const GicpCloud& source,
+                              const Pose& T_target_source_guess, const GicpOptions& options) {
+  return Align(VoxelPairing(target), source, T_target_source_guess, options);
 }
 
 Result<GicpResult> AlignGicp(const GicpTarget& target, const PointCloud& source,

@@ -31,6 +31,8 @@
 
 namespace vlma {
 
+class GaussianVoxelMap;  // align/gaussian_voxels.h
+
 enum class GicpSolver {
   kGaussNewton,          ///< plain GN step each iteration
   /// Damped step (H + lambda I), accepted only if it lowers the Gauss-Newton model cost
@@ -126,6 +128,11 @@ Result<GicpResult> AlignGicp(const GicpTarget& target, const PointCloud& source,
 /// As above; preprocesses both clouds first (time included in time_ms).
 Result<GicpResult> AlignGicp(const PointCloud& target, const PointCloud& source,
                              const Pose& T_target_source_guess, const GicpOptions& options);
+/// Voxelized GICP (VGICP; align/gaussian_voxels.h): the first form with per-voxel Gaussians
+/// as the target; each source point pairs with the voxel containing it (if that voxel's mean
+/// lies within max_correspondence_distance) instead of its nearest target point.
+Result<GicpResult> AlignVgicp(const GaussianVoxelMap& target, const GicpCloud& source,
+                              const Pose& T_target_source_guess, const GicpOptions& options);
 
 struct FitnessReport {
   double mean_distance = 0.0;  ///< m, over the inliers (0 when there are none)

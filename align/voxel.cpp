@@ -1,68 +1,19 @@
 #include "align/voxel.h"
 
-#include <bit>
 #include <cmath>
 #include <cstdint>
 #include <string>
 #include <vector>
 
+#include "align/voxel_hash.h"
+
 namespace vlma {
 namespace {
 
-constexpr int kKeyBits = 21;
-constexpr std::int64_t kKeyOffset = std::int64_t{1} << (kKeyBits - 1);  // 2^20 voxels per side
-constexpr std::uint64_t kEmptyKey = ~std::uint64_t{0};
+using voxel_hash::VoxelKey;
+using voxel_hash::VoxelTable;
 
 bool IsFinite(const Eigen::Vector3f& p) { return p.allFinite(); }
-
-/// Integer voxel coordinates packed into 63 bits; false if out of the representable range.
-bool VoxelKey(const Eigen::Vector3f& p, double inv_size, std::uint64_t* key) {
-  std::uint64_t packed = 0;
-  for (int a = 0; a < 3; ++a) {
-    const double c = std::floor(static_cast<double>(p[a]) * inv_size);
-    if (!(c >= -static_cast<double>(kKeyOffset) && c < static_cast<double>(kKeyOffset))) {
-      return false;
-    }
-    const auto shifted = static_cast<std::uint64_t>(static_cast<std::int64_t>(c) + kKeyOffset);
-    packed |= shifted << (kKeyBits * a);
-  }
-  *key = packed;
-  return true;
-}
-
-/// Open-addressing (linear probing) map from voxel key to output slot.
-class VoxelTable {
- public:
-  explicit VoxelTable(size_t expected)
-      : mask_(std::bit_ceil(2 * expected + 2) - 1), keys_(mask_ + 1, kEmptyKey), slots_(mask_ + 1) {}
-
-  /// Slot of `key`, inserting `next_slot` if it is new (then *inserted = true).
-  std::uint32_t FindOrInsert(std::uint64_t key, std::uint32_t next_slot, bool* inserted) {
-    size_t i = Hash(key) & mask_;
-    while (keys_[i] != kEmptyKey) {
-      if (keys_[i] == key) {
-        *inserted = false;
-        return slots_[i];
-      }
-      i = (i + 1) & mask_;
-    }
-    keys_[i] = key;
-    slots_[i] = next_slot;
-    *inserted = true;
-    return next_slot;
-  }
-
- private:
-  static size_t Hash(std::uint64_t k) {
-    k ^= k >> 33;
-    k *= 0xff51afd7ed558ccdULL;
-    k ^= k >> 33;
-    return static_cast<size_t>(k);
-  }
-  size_t mask_;
-  std::vector<std::uint64_t> keys_;
-  std::vector<std::uint32_t> slots_;
-};
 
 struct VoxelSum {
   Eigen::Vector3d sum = Eigen::Vector3d::Zero();
