@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstdint>
 #include <map>
+#include <set>
 #include <tuple>
 #include <utility>
 
@@ -32,15 +33,12 @@ void KeepInlierCoordinates(const VerificationResult& v, const Features& ref, con
   }
 }
 
-/// LPR check of a candidate: ScanContext of both middle-frame aggregates.
+/// LPR check of a candidate: ScanContext of both middle-frame aggregates (their places').
 void RunLpr(AggregateStore& ref_store, AggregateStore& tgt_store, MatchCandidate& c, const PipelineOptions& o) {
   c.lpr_run = true;
-  auto a = ref_store.Get(ref_store.NearestScan(c.reference_time), o.aggregate.radius);
-  auto b = tgt_store.Get(tgt_store.NearestScan(c.target_time), o.aggregate.radius);
-  if (a->aggregate.cloud.empty() || b->aggregate.cloud.empty()) return;
-  auto sa = MakeScanContext(a->aggregate.cloud, o.scancontext);
-  auto sb = MakeScanContext(b->aggregate.cloud, o.scancontext);
-  if (!sa.ok() || !sb.ok()) return;
+  auto sa = ref_store.Get(ref_store.PlaceScan(c.reference_time), o.aggregate.radius)->Descriptor(o.scancontext);
+  auto sb = tgt_store.Get(tgt_store.PlaceScan(c.target_time), o.aggregate.radius)->Descriptor(o.scancontext);
+  if (!sa || !sb) return;
   auto d = Distance(*sa, *sb);
   if (!d.ok()) return;
   c.sc_distance = d->distance;
@@ -182,7 +180,6 @@ Status LidarCandidates(std::span<const ReferenceSession> refs, const SessionInde
 
 std::vector<size_t> Thin(AlignmentResult& res, TimeNs t_begin, const PipelineOptions& o) {
   std::map<std::pair<TimeNs, bool>, size_t> per_slot;
-  const TimeNs stride = std::max<TimeNs>(1, FromSeconds(o.registration_stride_s));
   auto better = [](const MatchCandidate& x, const MatchCandidate& y) {
     return std::make_tuple(!x.lidar_retrieved, x.inliers, x.bow_score) >
            std::make_tuple(!y.lidar_retrieved, y.inliers, y.bow_score);
@@ -190,7 +187,7 @@ std::vector<size_t> Thin(AlignmentResult& res, TimeNs t_begin, const PipelineOpt
   for (size_t i = 0; i < res.candidates.size(); ++i) {
     const auto& c = res.candidates[i];
     if (!(c.verified || c.lidar_retrieved)) continue;
-    const std::pair<TimeNs, bool> slot{(c.target_time - t_begin) / stride, c.lidar_retrieved};
+    const std::pair<TimeNs, bool> slot{RegistrationSlot(c.target_time, t_begin, o), c.lidar_retrieved};
     auto it = per_slot.find(slot);
     if (it == per_slot.end() || better(c, res.candidates[it->second])) per_slot[slot] = i;
   }
@@ -205,6 +202,28 @@ std::vector<size_t> Thin(AlignmentResult& res, TimeNs t_begin, const PipelineOpt
     if ((c.verified || c.lidar_retrieved) && !kept[i]) c.verdict = "thinned";
   }
   return todo;
+}
+
+TimeNs RegistrationSlot(TimeNs target_time, TimeNs t_begin, const PipelineOptions& o) {
+  return (target_time - t_begin) / std::max<TimeNs>(1, FromSeconds(o.registration_stride_s));
+}
+
+std::vector<size_t> ThinSupported(const std::vector<size_t>& lidar, TimeNs t_begin, const PipelineOptions& o,
+                                  AlignmentResult& res) {
+  std::set<TimeNs> supported;
+  for (const auto& c : res.candidates) {
+    if (!c.lidar_retrieved && c.fitness_pass) supported.insert(RegistrationSlot(c.target_time, t_begin, o));
+  }
+  std::vector<size_t> needed;
+  for (size_t i : lidar) {
+    MatchCandidate& c = res.candidates[i];
+    if (supported.count(RegistrationSlot(c.target_time, t_begin, o))) {
+      c.verdict = "thinned";
+    } else {
+      needed.push_back(i);
+    }
+  }
+  return needed;
 }
 
 std::vector<size_t> CheckScanContext(SessionContext& ref_ctx, SessionContext& tgt_ctx, std::vector<size_t> todo,

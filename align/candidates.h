@@ -5,6 +5,7 @@
 ///   VisualCandidates   vpr (inverted-index query per target query image) + verify
 ///   LidarCandidates    lpr_retrieval (ScanContext ring-key index over the references)
 ///   Thin               one visual + one lidar candidate per registration_stride_s
+///   ThinSupported      lidar candidates only where no visual one registered
 ///   CheckScanContext   lpr: ScanContext distance of the two aggregates (vlma modes)
 /// Thread safety: each call uses options.num_threads OpenMP threads; one call at a time per
 /// AlignmentResult.
@@ -36,6 +37,15 @@ Status LidarCandidates(std::span<const ReferenceSession> refs, const SessionInde
 /// verified view across the route must not hide a lidar match at the same time). The rest
 /// are marked "thinned". Returns the kept candidate indices.
 std::vector<size_t> Thin(AlignmentResult& res, TimeNs t_begin, const PipelineOptions& o);
+
+/// The registration slot (registration_stride_s of target time from t_begin) of a time.
+TimeNs RegistrationSlot(TimeNs target_time, TimeNs t_begin, const PipelineOptions& o);
+
+/// Of the lidar-retrieved candidates `lidar`, those whose slot holds no visual candidate that
+/// passed registration (the spline already has that slot's support); the others are marked
+/// "thinned".
+std::vector<size_t> ThinSupported(const std::vector<size_t>& lidar, TimeNs t_begin, const PipelineOptions& o,
+                                  AlignmentResult& res);
 
 /// The LPR filter over the candidates `todo` (all of one reference, in its context):
 /// ScanContext of both middle-frame aggregates for every candidate not lidar-retrieved

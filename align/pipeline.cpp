@@ -46,17 +46,25 @@ Status CheckInputs(std::span<const ReferenceSession> refs, const Session& tgt, c
   return Status::Ok();
 }
 
+/// The middle scans of a session index's ScanContext entries: its places.
+std::vector<size_t> PlaceScans(const SessionIndex& index) {
+  std::vector<size_t> places;
+  places.reserve(index.scans.size());
+  for (const auto& s : index.scans) places.push_back(s.scan);
+  return places;
+}
+
 /// LPR check (vlma modes with the ScanContext filter) and registration of the thinned
 /// candidates, one reference at a time, so only one reference's scans and aggregates are in
-/// memory. Appends the "lpr" and "register" stage reports.
+/// memory. With lidar_only_where_needed the visual candidates go first and a slot's
+/// lidar-retrieved candidate only where no visual one registered. Appends the "lpr" and
+/// "register" stage reports.
 Status CheckAndRegister(std::span<const ReferenceSession> refs, SessionContext& tgt_ctx, SessionContext* single_ref_ctx,
-                        const std::vector<size_t>& todo, const PipelineOptions& o, const PipelineProgress& progress,
-                        AlignmentResult& res) {
+                        const std::vector<size_t>& todo, TimeNs t_begin, const PipelineOptions& o,
+                        const PipelineProgress& progress, AlignmentResult& res) {
   // LPR filter (vlma modes only; vma skips it, lma used it for retrieval).
   const bool vlma_mode = o.method == Method::kVlma || o.method == Method::kVlmaRigid;
   const bool lpr = vlma_mode && o.scancontext_filter;
-  std::map<size_t, std::vector<size_t>> by_reference;
-  for (size_t i : todo) by_reference[res.candidates[i].reference].push_back(i);
   StageClock lpr_clock, reg_clock;
   std::atomic<size_t> done{0};
   std::mutex progress_mutex;
@@ -66,17 +74,34 @@ Status CheckAndRegister(std::span<const ReferenceSession> refs, SessionContext& 
     std::lock_guard<std::mutex> lock(progress_mutex);
     progress("register", 0.1 + 0.85 * static_cast<double>(d) / static_cast<double>(std::max<size_t>(1, todo.size())));
   };
-  for (auto& [r, items] : by_reference) {
-    std::unique_ptr<SessionContext> owned;
-    SessionContext* ctx = single_ref_ctx;
-    if (!ctx) {
-      owned = std::make_unique<SessionContext>(*refs[r].session, o);
-      ctx = owned.get();
+  const auto check_and_register = [&](const std::vector<size_t>& batch) {
+    std::map<size_t, std::vector<size_t>> by_reference;
+    for (size_t i : batch) by_reference[res.candidates[i].reference].push_back(i);
+    for (auto& [r, items] : by_reference) {
+      std::unique_ptr<SessionContext> owned;
+      SessionContext* ctx = single_ref_ctx;
+      if (!ctx) {
+        owned = std::make_unique<SessionContext>(*refs[r].session, o);
+        ctx = owned.get();
+      }
+      ctx->store.SetPlaces(PlaceScans(*refs[r].index));
+      if (IsCancelled(o)) break;
+      const std::vector<size_t> checked =
+          lpr ? CheckScanContext(*ctx, tgt_ctx, items, o, res, lpr_clock, on_done) : items;
+      RegisterCandidates(refs[r], *ctx, tgt_ctx, checked, o, res, reg_clock, on_done);
     }
-    if (IsCancelled(o)) break;
-    const std::vector<size_t> checked =
-        lpr ? CheckScanContext(*ctx, tgt_ctx, items, o, res, lpr_clock, on_done) : items;
-    RegisterCandidates(refs[r], *ctx, tgt_ctx, checked, o, res, reg_clock, on_done);
+  };
+  if (o.lidar_only_where_needed) {
+    std::vector<size_t> visual, lidar;
+    for (size_t i : todo) (res.candidates[i].lidar_retrieved ? lidar : visual).push_back(i);
+    check_and_register(visual);
+    if (!IsCancelled(o)) {
+      const std::vector<size_t> needed = ThinSupported(lidar, t_begin, o, res);
+      on_done(lidar.size() - needed.size());
+      check_and_register(needed);
+    }
+  } else {
+    check_and_register(todo);
   }
   if (IsCancelled(o)) return Cancelled("alignment cancelled");
   if (lpr) res.stages.push_back({"lpr", lpr_clock.in, lpr_clock.out, lpr_clock.ms});
@@ -172,13 +197,14 @@ Result<AlignmentResult> AlignWith(std::span<const ReferenceSession> refs, const 
   AlignmentResult res;
   res.method = o.method;
   const bool vlma_mode = o.method == Method::kVlma || o.method == Method::kVlmaRigid;
+  tgt_ctx.store.SetPlaces(PlaceScans(tgt_index));
   // Place recognition: visual (vpr + verify) and lidar (ScanContext retrieval) candidates.
   if (UsesImages(o.method)) VLMA_RETURN_IF_ERROR(VisualCandidates(refs, tgt, tgt_index, o, res));
   if (UsesLidarRetrieval(o)) VLMA_RETURN_IF_ERROR(LidarCandidates(refs, tgt_index, o, res));
   Report(progress, "register", 0.1);
   const std::vector<size_t> todo = Thin(res, tgt.trajectory.begin_time(), o);
   // LPR check and map registration (+ fitness check).
-  VLMA_RETURN_IF_ERROR(CheckAndRegister(refs, tgt_ctx, single_ref_ctx, todo, o, progress, res));
+  VLMA_RETURN_IF_ERROR(CheckAndRegister(refs, tgt_ctx, single_ref_ctx, todo, tgt.trajectory.begin_time(), o, progress, res));
   // Relative pose filter.
   const std::vector<size_t> chosen = BestPerTargetTime(todo, res);
   Report(progress, "filter", 0.96);

@@ -28,6 +28,7 @@ Status PipelineOptions::Validate() const {
   VLMA_RETURN_IF_ERROR(aggregate.Validate().WithContext("aggregate"));
   VLMA_RETURN_IF_ERROR(scancontext.Validate().WithContext("scancontext"));
   VLMA_RETURN_IF_ERROR(gicp.Validate().WithContext("gicp"));
+  VLMA_RETURN_IF_ERROR(registration_voxels.Validate().WithContext("registration_voxels"));
   VLMA_RETURN_IF_ERROR(depth.Validate().WithContext("depth"));
   VLMA_RETURN_IF_ERROR(filter.Validate().WithContext("filter"));
   VLMA_RETURN_IF_ERROR(spline.Validate().WithContext("spline"));
@@ -40,7 +41,10 @@ Status PipelineOptions::Validate() const {
   }
   if (fitness_radius < 1 || fitness_radius > 500) return InvalidArgument("fitness_radius must be in [1, 500] scans");
   if (fitness_stride < 1 || fitness_stride > 1000) return InvalidArgument("fitness_stride must be in [1, 1000]");
-  if (aggregate_capacity < 1) return InvalidArgument("aggregate_capacity must be >= 1");
+  if (aggregate_memory_mb < 1 || aggregate_memory_mb > (size_t{1} << 20)) {
+    return InvalidArgument("aggregate_memory_mb must be in [1, 2^20] MiB");
+  }
+  if (!(place_snap_s >= 0 && place_snap_s <= 60)) return InvalidArgument("place_snap_s must be in [0, 60] s");
   if (!(scan_voxel >= 0 && scan_voxel <= 1)) return InvalidArgument("scan_voxel must be in [0, 1] m");
   if (min_relative_poses < 1) return InvalidArgument("min_relative_poses must be >= 1");
   if (!(lma_stride_s > 0)) return InvalidArgument("lma_stride_s must be > 0");

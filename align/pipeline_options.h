@@ -11,6 +11,7 @@
 #include "align/aggregate.h"
 #include "align/depth_guess.h"
 #include "align/features.h"
+#include "align/gaussian_voxels.h"
 #include "align/gicp.h"
 #include "align/keyframes.h"
 #include "align/relative_filter.h"
@@ -77,10 +78,20 @@ struct PipelineOptions {
   /// reference aggregate at full resolution (far fewer correspondence searches, same
   /// accuracy on the benchmark pairs); false = both at full resolution.
   bool coarse_registration_source = true;
+  /// Fine registration against per-voxel Gaussians of the reference aggregate (VGICP: one
+  /// hash lookup per pair, voxel shapes from their own points, no k-NN covariances) instead
+  /// of its points (GICP: KD-tree pairing, k-NN covariances).
+  bool voxelized_registration = true;
+  GaussianVoxelOptions registration_voxels{.voxel = 0.45, .min_points = 5, .covariance_epsilon = 1e-3};
   /// Every scan is downsampled to this voxel as it is loaded (before aggregation), m; 0 = no.
   double scan_voxel = 0.05;
-  /// Aggregates (with their GICP data, a few MB each) kept per session, >= 1.
-  size_t aggregate_capacity = 32;
+  /// Memory for the aggregates kept per session (~2.4 MB per 37-scan bridge aggregate at
+  /// 0.15 m), MiB, >= 1: places beyond it are rebuilt when needed again.
+  size_t aggregate_memory_mb = 320;
+  /// A candidate's aggregate is that of the session's indexed place (scan keyframe or lidar
+  /// query) nearest to its time when one lies within this, s: the index, the LPR check and
+  /// registration then share it. 0 = always the scan nearest to the candidate's time.
+  double place_snap_s = 1.0;
   RelativeFilterOptions filter;
   SplineFitOptions spline;
   int min_relative_poses = 2;           ///< fewer consistent poses: no_overlap
@@ -88,6 +99,9 @@ struct PipelineOptions {
   /// At most one visual and one lidar candidate registered per this many s of target time:
   /// one relative pose per 2 s knot interval fixes the spline; denser costs registrations.
   double registration_stride_s = 2.0;
+  /// Register a slot's lidar-retrieved candidate only when its visual one is missing or
+  /// fails (the spline needs one relative pose per slot, not two); false = both.
+  bool lidar_only_where_needed = true;
   int num_threads = 2;
   /// Optional stop flag, not owned (must outlive the call): once it reads true the call
   /// skips the remaining registrations and returns CANCELLED.

@@ -1,6 +1,7 @@
 #include "align/registration.h"
 
 #include <cmath>
+#include <memory>
 
 #include "align/depth_guess.h"
 #include "align/gicp.h"
@@ -59,11 +60,14 @@ DepthGuess GuessFromDepth(const AggregateStore& ref_store, const Aggregate& ref,
 Registered Register(AggregateStore& ref_store, AggregateStore& tgt_store, const MatchCandidate& c,
                     const Pose& T_Lref_Ltarget_guess, const PipelineOptions& o) {
   Registered r;
-  const size_t i = ref_store.NearestScan(c.reference_time), j = tgt_store.NearestScan(c.target_time);
+  const size_t i = ref_store.PlaceScan(c.reference_time), j = tgt_store.PlaceScan(c.target_time);
   const int R = o.aggregate.radius;
   auto ref = ref_store.Get(i, R);
   auto tgt = tgt_store.Get(j, R);
-  if (!ref->Fine()) return r;
+  const bool voxelized = o.voxelized_registration;
+  const auto voxels = voxelized ? ref->Voxels(o.registration_voxels) : nullptr;
+  const auto fine_target = voxelized ? nullptr : ref->Fine();
+  if (!voxels && !fine_target) return r;
   GicpOptions g = o.gicp;
   g.num_threads = 1;
   Pose T_li_lj = T_Lref_Ltarget_guess;
@@ -77,16 +81,19 @@ Registered Register(AggregateStore& ref_store, AggregateStore& tgt_store, const 
     }
   }
   const Eigen::Vector3d t_guess = T_li_lj.translation();
-  if (coarse && ref->Coarse() && tgt->Coarse()) {
-    GicpOptions gc = g;
-    gc.max_correspondence_distance = 4.0;
-    gc.max_iterations = 30;
-    auto cr = AlignGicp(*ref->Coarse(), *tgt->Coarse(), T_li_lj, gc);
-    if (cr.ok()) T_li_lj = cr->T_target_source;
+  const auto tgt_coarse = tgt->Coarse();
+  if (coarse && tgt_coarse) {
+    if (const auto ref_coarse = ref->Coarse()) {
+      GicpOptions gc = g;
+      gc.max_correspondence_distance = 4.0;
+      gc.max_iterations = 30;
+      auto cr = AlignGicp(*ref_coarse, *tgt_coarse, T_li_lj, gc);
+      if (cr.ok()) T_li_lj = cr->T_target_source;
+    }
   }
-  const GicpCloud* source = o.coarse_registration_source && tgt->Coarse() ? tgt->Coarse() : tgt->Fine();
+  const auto source = o.coarse_registration_source && tgt_coarse ? tgt_coarse : tgt->Fine();
   if (!source) return r;
-  auto fine = AlignGicp(*ref->Fine(), *source, T_li_lj, g);
+  auto fine = voxels ? AlignVgicp(*voxels, *source, T_li_lj, g) : AlignGicp(*fine_target, *source, T_li_lj, g);
   if (!fine.ok()) return r;
   T_li_lj = fine->T_target_source;
   r.guess_correction_m = (T_li_lj.translation() - t_guess).norm();
@@ -95,8 +102,14 @@ Registered Register(AggregateStore& ref_store, AggregateStore& tgt_store, const 
   // Fitness on larger aggregates (paper: 2R) so a locally consistent but wrong fit fails.
   auto ref_big = o.fitness_radius == R ? ref : ref_store.Get(i, o.fitness_radius);
   auto tgt_big = o.fitness_radius == R ? tgt : tgt_store.Get(j, o.fitness_radius);
-  if (!ref_big->Fine()) return r;
-  auto fit = EvaluateFitness(ref_big->Fine()->tree(), Strided(tgt_big->aggregate.cloud, o.fitness_stride), T_li_lj,
+  std::shared_ptr<const KdTree> ref_tree;
+  if (voxelized) {
+    ref_tree = ref_big->Tree();
+  } else if (auto f = ref_big->Fine()) {
+    ref_tree = std::shared_ptr<const KdTree>(f, &f->tree());  // aliasing: keeps the cloud alive
+  }
+  if (!ref_tree) return r;
+  auto fit = EvaluateFitness(*ref_tree, Strided(tgt_big->aggregate.cloud, o.fitness_stride), T_li_lj,
                              o.fitness_max_distance, 1);
   if (!fit.ok()) return r;
   r.fitness_mean = fit->mean_distance;
@@ -113,6 +126,15 @@ bool PassesFitness(const Registered& r, const MatchCandidate& c, const PipelineO
   const double max_mean = lidar_only ? o.lidar_only_max_mean : o.fitness_max_mean;
   const double min_ratio = lidar_only ? o.lidar_only_min_inlier_ratio : o.fitness_min_inlier_ratio;
   return r.ok && r.fitness_mean <= max_mean && r.fitness_inlier_ratio >= min_ratio;
+}
+
+void ReleaseGicpData(AggregateStore& ref_store, AggregateStore& tgt_store, const MatchCandidate& c,
+                     const PipelineOptions& o) {
+  const size_t i = ref_store.PlaceScan(c.reference_time), j = tgt_store.PlaceScan(c.target_time);
+  for (int radius : {o.aggregate.radius, o.fitness_radius}) {
+    if (auto item = ref_store.Find(i, radius)) item->ReleaseGicpData();
+    if (auto item = tgt_store.Find(j, radius)) item->ReleaseGicpData();
+  }
 }
 
 }  // namespace
@@ -141,6 +163,8 @@ void RegisterCandidates(const ReferenceSession& ref, SessionContext& ref_ctx, Se
       r.depth = tried;
       r.depth.ok = false;
     }
+    // This candidate is done with the aggregates' GICP data (kept only for the retry above).
+    ReleaseGicpData(ref_ctx.store, tgt_ctx.store, c, o);
     c.depth_votes = r.depth.votes;
     c.depth_agreeing = r.depth.agreeing;
     c.depth_guess = r.depth.ok;

@@ -55,11 +55,9 @@ void DescribeScans(SessionContext& ctx, const PipelineOptions& o, std::vector<In
   std::vector<char> ok(scans.size(), 0);
 #pragma omp parallel for schedule(dynamic) num_threads(o.num_threads)
   for (size_t i = 0; i < scans.size(); ++i) {
-    auto a = ctx.store.Get(scans[i].scan, o.aggregate.radius);
-    if (a->aggregate.cloud.empty()) continue;
-    auto sc = MakeScanContext(a->aggregate.cloud, o.scancontext);
-    if (!sc.ok()) continue;
-    scans[i].descriptor = std::move(sc).value();
+    auto sc = ctx.store.Get(scans[i].scan, o.aggregate.radius)->Descriptor(o.scancontext);
+    if (!sc) continue;
+    scans[i].descriptor = *sc;
     ok[i] = 1;
   }
   KeepOk(scans, ok);

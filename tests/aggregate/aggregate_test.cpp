@@ -16,6 +16,8 @@
 #include <vector>
 
 #include "align/aggregate.h"
+#include "align/aggregate_store.h"
+#include "align/scancontext.h"
 #include "align/voxel.h"
 #include "core/se3.h"
 #include "io/session.h"
@@ -604,6 +606,74 @@ TEST(ScanCacheErrors, LoadErrorsAreReportedAndNotCached) {
   ScanCache empty(no_trajectory);
   EXPECT_EQ(AggregateScans(empty, s.scans[0].stamp, AggregateOptions{}, AggregateFrame::kWorld).status().code(),
             StatusCode::kFailedPrecondition);
+  fs::remove_all(dir);
+}
+
+TEST(AggregateStore, CandidatesSnapToTheNearestIndexedPlaceWithinTheLimit) {
+  const fs::path dir = TempDir("grid_places");
+  const Session s = MakeGridSession(dir, 30);  // 10 Hz: scan i at 0.1 i s
+  ScanCache cache(s);
+  stages::AggregateStore store(cache, AggregateOptions{}, size_t{64} << 20, 1.0);
+  EXPECT_EQ(store.PlaceScan(s.scans[5].stamp), 5u);  // no places yet: the nearest scan
+  store.SetPlaces({10, 3, 10});
+  EXPECT_EQ(store.PlaceScan(s.scans[5].stamp), 3u);
+  EXPECT_EQ(store.PlaceScan(s.scans[7].stamp), 10u);
+  EXPECT_EQ(store.PlaceScan(s.scans[20].stamp), 10u);  // 1.0 s away: still snapped
+  EXPECT_EQ(store.PlaceScan(s.scans[21].stamp), 21u);  // 1.1 s: its own scan
+  stages::AggregateStore no_snap(cache, AggregateOptions{}, size_t{64} << 20, 0.0);
+  no_snap.SetPlaces({3});
+  EXPECT_EQ(no_snap.PlaceScan(s.scans[5].stamp), 5u);
+  fs::remove_all(dir);
+}
+
+TEST(AggregateStore, BuildsEachPlaceOnceWithinTheBudgetAndCachesItsData) {
+  const fs::path dir = TempDir("grid_store");
+  const Session s = MakeGridSession(dir, 12);
+  ScanCache cache(s);
+  AggregateOptions o;
+  o.voxel = 0.0;
+  o.radius = 2;
+  stages::AggregateStore store(cache, o, size_t{64} << 20, 1.0);
+  auto a = store.Get(4, 2);
+  ASSERT_FALSE(a->aggregate.cloud.empty());
+  EXPECT_TRUE(a->aggregate.cloud.intensity.empty());  // dropped: nothing downstream reads it
+  EXPECT_EQ(store.Get(4, 2), a);
+  EXPECT_EQ(store.builds(), 1u);
+  EXPECT_EQ(store.Find(4, 2), a);
+  EXPECT_EQ(store.Find(5, 2), nullptr);  // Find builds nothing
+  EXPECT_EQ(store.builds(), 1u);
+
+  // The descriptor is the aggregate's ScanContext, computed once.
+  const ScanContextOptions sco;
+  auto d = a->Descriptor(sco);
+  ASSERT_NE(d, nullptr);
+  EXPECT_EQ(a->Descriptor(sco), d);
+  auto direct = MakeScanContext(a->aggregate.cloud, sco);
+  ASSERT_TRUE(direct.ok());
+  auto dist = Distance(*d, *direct);
+  ASSERT_TRUE(dist.ok());
+  EXPECT_NEAR(dist->distance, 0.0, 1e-12);
+
+  // GICP data on first use, kept until released (holders keep theirs).
+  auto fine = a->Fine();
+  ASSERT_NE(fine, nullptr);
+  EXPECT_EQ(a->Fine(), fine);
+  ASSERT_NE(a->Tree(), nullptr);
+  a->ReleaseGicpData();
+  auto again = a->Fine();
+  ASSERT_NE(again, nullptr);
+  EXPECT_NE(again, fine);
+  EXPECT_EQ(again->size(), fine->size());
+
+  // A budget below one aggregate keeps only the most recent one.
+  stages::AggregateStore tight(cache, o, 1, 1.0);
+  auto first = tight.Get(3, 2);
+  tight.Get(6, 2);
+  EXPECT_EQ(tight.Find(3, 2), nullptr);
+  EXPECT_NE(tight.Find(6, 2), nullptr);
+  EXPECT_FALSE(first->aggregate.cloud.empty());  // the holder's copy lives on
+  tight.Get(3, 2);
+  EXPECT_EQ(tight.builds(), 3u);  // evicted, so built again
   fs::remove_all(dir);
 }
 

@@ -6,6 +6,7 @@
 #include <cstdio>
 #include <filesystem>
 
+#include "align/candidates.h"
 #include "align/metrics.h"
 #include "align/pipeline.h"
 #include "io/session.h"
@@ -165,8 +166,48 @@ TEST(PipelineOptionsTest, BadOptionsAreRejectedWithTheirName) {
   o.num_threads = 2;
   o.vpr_candidates = 0;
   EXPECT_NE(o.Validate().message().find("vpr_candidates"), std::string::npos);
+  o.vpr_candidates = 1;
+  o.aggregate_memory_mb = 0;
+  EXPECT_NE(o.Validate().message().find("aggregate_memory_mb"), std::string::npos);
+  o.aggregate_memory_mb = 320;
+  o.place_snap_s = -1;
+  EXPECT_NE(o.Validate().message().find("place_snap_s"), std::string::npos);
+  o.place_snap_s = 1;
+  o.registration_voxels.voxel = 0;
+  EXPECT_NE(o.Validate().message().find("registration_voxels"), std::string::npos);
+  o.registration_voxels.voxel = 0.45;
+  EXPECT_TRUE(o.Validate().ok()) << o.Validate().message();
   EXPECT_FALSE(ParseMethod("icp").ok());
   EXPECT_EQ(*ParseMethod("vlma-rigid"), Method::kVlmaRigid);
+}
+
+// Registrations only where the spline needs support: a slot's lidar-retrieved candidate is
+// registered only when no visual candidate of that slot passed registration.
+TEST(ThinSupported, KeepsLidarCandidatesOnlyInSlotsWithoutARegisteredVisualOne) {
+  PipelineOptions o;
+  o.registration_stride_s = 2.0;
+  constexpr TimeNs kBegin = 1'000'000'000'000;
+  const auto at = [](double s) { return kBegin + FromSeconds(s); };
+  AlignmentResult res;
+  const auto add = [&](double t, bool lidar, bool passed) {
+    MatchCandidate c;
+    c.target_time = at(t);
+    c.lidar_retrieved = lidar;
+    c.fitness_pass = passed;
+    res.candidates.push_back(c);
+    return res.candidates.size() - 1;
+  };
+  add(0.5, false, true);                  // slot 0: visual passed
+  const size_t l0 = add(1.5, true, false);  // slot 0 lidar: not needed
+  add(2.5, false, false);                 // slot 1: visual failed
+  const size_t l1 = add(3.0, true, false);  // slot 1 lidar: needed
+  const size_t l2 = add(5.0, true, false);  // slot 2: no visual at all: needed
+  const std::vector<size_t> needed = stages::ThinSupported({l0, l1, l2}, kBegin, o, res);
+  EXPECT_EQ(needed, (std::vector<size_t>{l1, l2}));
+  EXPECT_EQ(res.candidates[l0].verdict, "thinned");
+  EXPECT_NE(res.candidates[l1].verdict, "thinned");
+  EXPECT_EQ(stages::RegistrationSlot(at(3.99), kBegin, o), 1);
+  EXPECT_EQ(stages::RegistrationSlot(at(4.0), kBegin, o), 2);
 }
 
 /// No false alignments: a session of a different structure is refused, for many seeds
