@@ -20,6 +20,7 @@
 #include "core/se3.h"
 #include "io/session.h"
 #include "sim/simulator.h"
+#include "tests/sim_cache.h"
 #include "tests/test_util.h"
 
 namespace vlma {
@@ -63,19 +64,18 @@ AggregateOptions NoVoxel() {
 class SimulatedSession : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
-    dir_ = new fs::path(TempDir("sim"));
     sim::SimOptions o;
     o.scene = sim::SceneKind::kBridge;
     o.seed = 11;
     o.sessions = 1;
     o.duration = 6.0;
-    o.out = *dir_;
     o.write_images = false;
     o.changes = sim::ChangeLevel::kNone;
     const auto start = std::chrono::steady_clock::now();
-    auto r = sim::Simulate(o);
+    auto r = test::CachedSimulation(o);
     ASSERT_TRUE(r.ok()) << r.status().ToString();
-    std::printf("[ timing ] simulate 6 s lidar-only session: %.0f ms\n",
+    dir_ = new fs::path(*r);
+    std::printf("[ timing ] simulate (or find cached) 6 s lidar-only session: %.0f ms\n",
                 Ms(std::chrono::steady_clock::now() - start));
     auto s = LoadSession(*dir_ / "session_0");
     ASSERT_TRUE(s.ok()) << s.status().ToString();
@@ -85,7 +85,6 @@ class SimulatedSession : public ::testing::Test {
     gt_->trajectory = *est_->ground_truth;  // T_asset_lidar
   }
   static void TearDownTestSuite() {
-    fs::remove_all(*dir_);
     delete dir_;
     delete est_;
     delete gt_;

@@ -11,6 +11,7 @@
 #include "align/metrics.h"
 #include "server/ingest.h"
 #include "sim/simulator.h"
+#include "tests/sim_cache.h"
 #include "tests/test_util.h"
 
 namespace vlma {
@@ -46,9 +47,11 @@ TEST(ArchiveAlignment, ChainOfThreeLandsInTheAssetFrame) {
   o.sessions = 3;
   o.duration = 24;
   o.chain = true;
-  o.out = dir / "sim";
-  ASSERT_TRUE(sim::Simulate(o).ok());
-  const Session s0 = test::LoadOrFail(o.out / "session_0"), s1 = test::LoadOrFail(o.out / "session_1"), s2 = test::LoadOrFail(o.out / "session_2");
+  auto cached = test::CachedSimulation(o);
+  ASSERT_TRUE(cached.ok()) << cached.status().ToString();
+  const fs::path& sim_dir = *cached;
+  const Session s0 = test::LoadOrFail(sim_dir / "session_0"), s1 = test::LoadOrFail(sim_dir / "session_1"),
+                s2 = test::LoadOrFail(sim_dir / "session_2");
 
   auto opened = Archive::Open(dir / "archive.db");
   ASSERT_TRUE(opened.ok()) << opened.status().ToString();

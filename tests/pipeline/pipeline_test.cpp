@@ -10,6 +10,7 @@
 #include "align/pipeline.h"
 #include "io/session.h"
 #include "sim/simulator.h"
+#include "tests/sim_cache.h"
 #include "tests/test_util.h"
 
 namespace vlma {
@@ -17,7 +18,6 @@ namespace {
 
 namespace fs = std::filesystem;
 
-fs::path TempDir(const std::string& name) { return test::FreshTempDir("pipeline_test", name); }
 
 double Ate(const AlignmentResult& r, const Session& ref, const Session& tgt) {
   auto ate = ComputeAlignedAte(r.aligned, *tgt.ground_truth, ref.trajectory, *ref.ground_truth);
@@ -29,7 +29,6 @@ double Ate(const AlignmentResult& r, const Session& ref, const Session& tgt) {
 class BridgeSessions : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
-    dir_ = new fs::path(TempDir("bridge"));
     sim::SimOptions o;
     o.scene = sim::SceneKind::kBridge;
     o.seed = 21;
@@ -37,14 +36,11 @@ class BridgeSessions : public ::testing::Test {
     o.duration = 16;
     o.routes = {sim::RouteMode::kSame, sim::RouteMode::kReverse};
     o.foreign = true;
-    o.out = *dir_;
-    auto r = sim::Simulate(o);
+    auto r = test::CachedSimulation(o);
     ASSERT_TRUE(r.ok()) << r.status().ToString();
+    dir_ = new fs::path(*r);
   }
-  static void TearDownTestSuite() {
-    fs::remove_all(*dir_);
-    delete dir_;
-  }
+  static void TearDownTestSuite() { delete dir_; }
   static fs::path* dir_;
 };
 fs::path* BridgeSessions::dir_ = nullptr;
@@ -105,15 +101,15 @@ TEST_F(BridgeSessions, WholeMapGicpAlignsWhenTheMapsCoincide) {
 }
 
 TEST_F(BridgeSessions, VisionMethodsNeedImagesLidarOnlyWorksWithLma) {
-  const fs::path dir = TempDir("lidar_only");
   sim::SimOptions o;
   o.scene = sim::SceneKind::kBridge;
   o.seed = 21;
   o.sessions = 2;
   o.duration = 12;
   o.write_images = false;
-  o.out = dir;
-  ASSERT_TRUE(sim::Simulate(o).ok());
+  auto cached = test::CachedSimulation(o);
+  ASSERT_TRUE(cached.ok()) << cached.status().ToString();
+  const fs::path dir = *cached;
   const Session ref = test::LoadOrFail(dir / "session_0"), tgt = test::LoadOrFail(dir / "session_1");
   PipelineOptions p;
   auto bad = AlignSessions(ref, tgt, p);
@@ -126,7 +122,6 @@ TEST_F(BridgeSessions, VisionMethodsNeedImagesLidarOnlyWorksWithLma) {
   const double ate = Ate(*r, ref, tgt);
   std::printf("lma on lidar-only sessions: ATE rmse %.4f m\n", ate);
   EXPECT_LT(ate, 0.15);
-  fs::remove_all(dir);
 }
 
 TEST(PipelineOptionsTest, BadOptionsAreRejectedWithTheirName) {
@@ -145,7 +140,6 @@ TEST(PipelineOptionsTest, BadOptionsAreRejectedWithTheirName) {
 TEST(PipelineForeign, NoOverlapOverTenSeeds) {
   int refused = 0, total = 0;
   for (int i = 0; i < 10; ++i) {
-    const fs::path dir = TempDir("foreign_" + std::to_string(i));
     sim::SimOptions o;
     o.scene = i % 2 == 0 ? sim::SceneKind::kBridge : sim::SceneKind::kLab;
     o.seed = 100 + static_cast<std::uint64_t>(i);
@@ -155,8 +149,9 @@ TEST(PipelineForeign, NoOverlapOverTenSeeds) {
     o.width = 480;
     o.height = 360;
     o.focal = 300;
-    o.out = dir;
-    ASSERT_TRUE(sim::Simulate(o).ok());
+    auto cached = test::CachedSimulation(o);
+    ASSERT_TRUE(cached.ok()) << cached.status().ToString();
+    const fs::path dir = *cached;
     const Session ref = test::LoadOrFail(dir / "session_0"), tgt = test::LoadOrFail(dir / "session_1");
     auto r = AlignSessions(ref, tgt, PipelineOptions{});
     ASSERT_TRUE(r.ok()) << r.status().ToString();
@@ -164,7 +159,6 @@ TEST(PipelineForeign, NoOverlapOverTenSeeds) {
     refused += r->status == AlignmentResult::Status::kNoOverlap;
     EXPECT_EQ(r->status, AlignmentResult::Status::kNoOverlap)
         << sim::SceneKindName(o.scene) << " seed " << o.seed << ": " << r->message;
-    fs::remove_all(dir);
   }
   std::printf("foreign sessions refused: %d of %d\n", refused, total);
 }

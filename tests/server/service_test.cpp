@@ -3,9 +3,9 @@
 // simulated bridge sessions.
 //
 // gtest_discover_tests runs every test in its own process, so the expensive inputs are
-// built once and cached under the temp dir (built under a file lock, published by rename):
-//   vlma_service_test_sim_<key>/          the simulated sessions (keyed by the sim options)
-//   vlma_service_test_archive_<exe>_<key>/ a data dir with the three sessions uploaded and
+// built once and cached (built under a file lock, published by rename):
+//   the simulated sessions                 tests/sim_cache.h, in the build tree's test-data/
+//   vlma_service_test_archive_<exe>_<key>/ (temp dir) a data dir with the three sessions uploaded and
 //                                          two aligned (keyed also by this binary's mtime,
 //                                          since it depends on the code)
 // Tests that need an archive copy the cached data dir into their own temp dir.
@@ -39,6 +39,7 @@
 #include "server/transport.h"
 #include "server/uploads.h"
 #include "sim/simulator.h"
+#include "tests/sim_cache.h"
 #include "vlma/v1/vlma.grpc.pb.h"
 
 namespace vlma::server {
@@ -102,13 +103,13 @@ fs::path CachedDir(const std::string& name, const std::function<void(const fs::p
   return result;
 }
 
+/// The simulated sessions (tests/sim_cache.h: once per build tree); empty on failure.
 fs::path SimDir() {
-  static const fs::path dir = CachedDir("vlma_service_test_sim_" + SimKey(), [](const fs::path& tmp) {
-    sim::SimOptions o = SimSet();
-    o.out = tmp;
-    auto r = sim::Simulate(o);
-    ASSERT_TRUE(r.ok()) << r.status().ToString();
-  });
+  static const fs::path dir = [] {
+    auto r = test::CachedSimulation(SimSet());
+    EXPECT_TRUE(r.ok()) << r.status().ToString();
+    return r.ok() ? *r : fs::path();
+  }();
   return dir;
 }
 
@@ -1244,14 +1245,14 @@ TEST(Jobs, AlignAgainstChosenReferencesOnly) {
 }
 
 TEST(Jobs, ASessionOfAnotherStructureEndsNoOverlapStoredNotForced) {
-  const fs::path foreign = FreshDir("foreign_sim");
   sim::SimOptions o = SimSet();
   o.sessions = 2;
   o.duration = 10;
   o.routes = {sim::RouteMode::kSame};
   o.foreign = true;  // session_1 is of a different bridge
-  o.out = foreign;
-  ASSERT_TRUE(sim::Simulate(o).ok());
+  auto cached = test::CachedSimulation(o);
+  ASSERT_TRUE(cached.ok()) << cached.status().ToString();
+  const fs::path foreign = *cached;
   const fs::path dir = AlignedCopy("foreign");
   auto server = Server::Start(dir);
   ASSERT_NE(server, nullptr);

@@ -20,6 +20,7 @@
 #include "sim/scene.h"
 #include "sim/sensors.h"
 #include "sim/simulator.h"
+#include "tests/sim_cache.h"
 
 namespace vlma::sim {
 namespace {
@@ -101,28 +102,21 @@ std::vector<Eigen::Vector3f> AssetCloud(const Session& s, size_t stride, const P
 class SimulatedPair : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
-    dir_ = new fs::path(TempDir("pair"));
-    SimOptions o = SmallOptions(*dir_, SceneKind::kBridge, 2, 8.0);
+    SimOptions o = SmallOptions({}, SceneKind::kBridge, 2, 8.0);
     o.changes = ChangeLevel::kNone;
-    auto r = Simulate(o);
+    auto r = test::CachedSimulation(o);
     ASSERT_TRUE(r.ok()) << r.status().ToString();
-    summaries_ = new std::vector<SessionSummary>(*r);
+    dir_ = new fs::path(*r);
   }
-  static void TearDownTestSuite() {
-    fs::remove_all(*dir_);
-    delete dir_;
-    delete summaries_;
-  }
+  static void TearDownTestSuite() { delete dir_; }
   static Session Load(int i) {
     auto s = LoadSession(*dir_ / ("session_" + std::to_string(i)));
     EXPECT_TRUE(s.ok()) << s.status().ToString();
     return *s;
   }
   static fs::path* dir_;
-  static std::vector<SessionSummary>* summaries_;
 };
 fs::path* SimulatedPair::dir_ = nullptr;
-std::vector<SessionSummary>* SimulatedPair::summaries_ = nullptr;
 
 TEST_F(SimulatedPair, WritesValidSessionsThatTheLoaderAccepts) {
   for (int i = 0; i < 2; ++i) {
