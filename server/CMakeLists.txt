@@ -10,7 +10,10 @@ pkg_check_modules(CPPHTTPLIB REQUIRED IMPORTED_TARGET GLOBAL cpp-httplib)
 add_library(vlma_transport
   metrics.cpp
   status_map.cpp
+  rest_fields.cpp
   rest_gateway.cpp
+  rest_routes.cpp
+  rest_stream.cpp
   transport.cpp)
 target_include_directories(vlma_transport PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(vlma_transport
