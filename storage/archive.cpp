@@ -1,5 +1,6 @@
-// Archive: opening/migration, assets, sessions (insert, list, delete, loads), sizes and
-// integrity. Alignment is in archive_alignment.cpp, jobs and uploads in archive_jobs.cpp.
+// Archive: opening/migration, names and options, assets, sizes and integrity, and the
+// storage_internal helpers the archive's files share. Sessions are in archive_sessions.cpp,
+// alignment in archive_alignment.cpp, jobs and uploads in archive_jobs.cpp.
 
 #include "storage/archive.h"
 
@@ -12,7 +13,6 @@
 #include "core/se3.h"
 #include "storage/archive_impl.h"
 #include "storage/blobs.h"
-#include "storage/scan_codec.h"
 #include "storage/schema.h"
 
 namespace vlma {
@@ -54,13 +54,28 @@ Status RequireAsset(Database& db, std::int64_t asset_id) {
   return Status::Ok();
 }
 
+
+Result<AssetState> ReadAssetState(Database& db, std::int64_t asset_id) {
+  VLMA_ASSIGN_OR_RETURN(Statement stmt,
+                        db.Prepare("SELECT frame_session_id, vocabulary IS NOT NULL FROM assets WHERE id = ?"));
+  stmt.Bind(1, asset_id);
+  VLMA_ASSIGN_OR_RETURN(const bool row, stmt.Step());
+  if (!row) return NotFound("asset " + std::to_string(asset_id) + " not found");
+  return AssetState{stmt.Int(0), stmt.Int(1) != 0};
+}
+
+Result<std::uint64_t> VocabularyFingerprint(std::span<const std::uint8_t> bytes, const std::string& field) {
+  Result<Vocabulary> vocabulary = Vocabulary::Deserialize(bytes);
+  if (!vocabulary.ok()) return InvalidArgument(field + ": " + vocabulary.status().message());
+  return vocabulary->fingerprint();
+}
+
 }  // namespace storage_internal
 
-using storage_internal::CheckFinite;
-using storage_internal::CheckPose;
+using storage_internal::AssetState;
 using storage_internal::NowNs;
-using storage_internal::RequireAsset;
-using storage_internal::SessionAsset;
+using storage_internal::ReadAssetState;
+using storage_internal::VocabularyFingerprint;
 
 Status Archive::Impl::CountRow() {
   if (options.testing_fail_after_rows >= 0 && rows_written >= options.testing_fail_after_rows) {
@@ -89,60 +104,6 @@ bool IsNameChar(char c) {
          c == '-';
 }
 
-// ---------------------------------------------------------------- NewSession validation
-
-Status ValidateBow(const BowVector& bow, const std::string& field) {
-  for (size_t i = 0; i < bow.size(); ++i) {
-    if (!std::isfinite(bow[i].second)) return InvalidArgument(field + "[" + std::to_string(i) + "] weight is not finite");
-    if (i > 0 && bow[i].first <= bow[i - 1].first) {
-      return InvalidArgument(field + " words must be sorted and unique (entry " + std::to_string(i) + ")");
-    }
-  }
-  return Status::Ok();
-}
-
-Status ValidateKeyframe(const KeyframeRecord& k, const std::string& field) {
-  VLMA_RETURN_IF_ERROR(CheckPose(k.T_world_lidar, field + ".T_world_lidar"));
-  VLMA_RETURN_IF_ERROR(k.features.Validate().WithContext(field + ".features"));
-  VLMA_RETURN_IF_ERROR(ValidateBow(k.bow, field + ".bow"));
-  if (k.scancontext) {
-    if (k.scancontext->empty()) return InvalidArgument(field + ".scancontext is empty");
-    if (!k.scancontext->matrix.allFinite()) return InvalidArgument(field + ".scancontext matrix is not finite");
-  }
-  if (k.scancontext_ring_key != ScanContextRingKey::kMean && k.scancontext_ring_key != ScanContextRingKey::kOccupancy) {
-    return InvalidArgument(field + ".scancontext_ring_key is not a ScanContextRingKey");
-  }
-  return Status::Ok();
-}
-
-Status ValidateNewSession(const NewSession& s) {
-  VLMA_RETURN_IF_ERROR(ValidateArchiveName(s.name, "NewSession.name"));
-  if (s.trajectory.empty()) return InvalidArgument("NewSession.trajectory is empty");
-  VLMA_RETURN_IF_ERROR(s.trajectory.Validate().WithContext("NewSession.trajectory"));
-  if (s.calibration) VLMA_RETURN_IF_ERROR(s.calibration->Validate().WithContext("NewSession.calibration"));
-  for (const auto& [key, value] : s.metadata.extra) {
-    if (key.empty()) return InvalidArgument("NewSession.metadata.extra has an empty key");
-  }
-  for (size_t i = 0; i < s.keyframes.size(); ++i) {
-    const std::string field = "NewSession.keyframes[" + std::to_string(i) + "]";
-    VLMA_RETURN_IF_ERROR(ValidateKeyframe(s.keyframes[i], field));
-    if (i > 0 && s.keyframes[i].stamp < s.keyframes[i - 1].stamp) {
-      return InvalidArgument(field + ".stamp " + std::to_string(s.keyframes[i].stamp) + " is before the previous keyframe's");
-    }
-  }
-  for (size_t i = 0; i < s.scans.size(); ++i) {
-    const std::string field = "NewSession.scans[" + std::to_string(i) + "]";
-    if (i > 0 && s.scans[i].stamp <= s.scans[i - 1].stamp) {
-      return InvalidArgument(field + ".stamp " + std::to_string(s.scans[i].stamp) + " does not increase");
-    }
-    Result<ScanBlobInfo> info = InspectScan(s.scans[i].data);
-    if (!info.ok()) return InvalidArgument(field + ".data: " + info.status().message());
-  }
-  return Status::Ok();
-}
-
-// ---------------------------------------------------------------- row readers
-
 constexpr const char* kAssetColumns =
     "SELECT a.id, a.name, a.created_at, a.frame_session_id, a.vocabulary IS NOT NULL, a.vocabulary_fingerprint, "
     "(SELECT count(*) FROM sessions s WHERE s.asset_id = a.id), a.display_name, a.description FROM assets a ";
@@ -159,239 +120,6 @@ AssetRecord ReadAsset(const Statement& stmt) {
   a.display_name = stmt.Text(7);
   a.description = stmt.Text(8);
   return a;
-}
-
-constexpr const char* kSessionColumns =
-    "SELECT id, asset_id, name, meta_asset, capture_date, camera, lidar, created_at, calibration IS NOT NULL, "
-    "begin_time, end_time, num_poses, num_keyframes, num_reference_keyframes, num_scans, bytes, "
-    "alignment_state, alignment_message FROM sessions ";
-
-Result<SessionRecord> ReadSession(const Statement& stmt) {
-  SessionRecord s;
-  s.id = stmt.Int(0);
-  s.asset_id = stmt.Int(1);
-  s.name = stmt.Text(2);
-  s.metadata.asset = stmt.Text(3);
-  s.metadata.capture_date = stmt.Text(4);
-  s.metadata.camera = stmt.Text(5);
-  s.metadata.lidar = stmt.Text(6);
-  s.created_at = stmt.Int(7);
-  s.has_calibration = stmt.Int(8) != 0;
-  s.begin_time = stmt.Int(9);
-  s.end_time = stmt.Int(10);
-  s.num_poses = static_cast<size_t>(stmt.Int(11));
-  s.num_keyframes = static_cast<size_t>(stmt.Int(12));
-  s.num_reference_keyframes = static_cast<size_t>(stmt.Int(13));
-  s.num_scans = static_cast<size_t>(stmt.Int(14));
-  s.bytes = stmt.Int(15);
-  const std::int64_t state = stmt.Int(16);
-  if (state < 0 || state > static_cast<std::int64_t>(AlignmentState::kFailed)) {
-    return DataLoss("session " + std::to_string(s.id) + ": unknown alignment state " + std::to_string(state));
-  }
-  s.alignment_state = static_cast<AlignmentState>(state);
-  s.alignment_message = stmt.Text(17);
-  return s;
-}
-
-Status ReadSessionExtra(Database& db, SessionRecord& s) {
-  VLMA_ASSIGN_OR_RETURN(Statement stmt, db.Prepare("SELECT key, value FROM session_extra WHERE session_id = ?"));
-  stmt.Bind(1, s.id);
-  for (;;) {
-    VLMA_ASSIGN_OR_RETURN(const bool row, stmt.Step());
-    if (!row) return Status::Ok();
-    s.metadata.extra.emplace(stmt.Text(0), stmt.Text(1));
-  }
-}
-
-/// Sessions matching `where` (with one int64 parameter), extras included.
-Result<std::vector<SessionRecord>> QuerySessions(Database& db, const std::string& where, std::int64_t param) {
-  VLMA_ASSIGN_OR_RETURN(Statement stmt, db.Prepare(std::string(kSessionColumns) + where));
-  stmt.Bind(1, param);
-  std::vector<SessionRecord> out;
-  for (;;) {
-    VLMA_ASSIGN_OR_RETURN(const bool row, stmt.Step());
-    if (!row) break;
-    VLMA_ASSIGN_OR_RETURN(SessionRecord s, ReadSession(stmt));
-    out.push_back(std::move(s));
-  }
-  for (SessionRecord& s : out) VLMA_RETURN_IF_ERROR(ReadSessionExtra(db, s));
-  return out;
-}
-
-Status WithSession(std::int64_t session_id, const Status& s) {
-  return s.ok() ? s : s.WithContext("session " + std::to_string(session_id));
-}
-
-/// Decodes one keyframe row of LoadKeyframes' query.
-Result<KeyframeRecord> ReadKeyframe(const Statement& stmt) {
-  KeyframeRecord k;
-  k.index = stmt.Int(0);
-  k.stamp = stmt.Int(1);
-  const std::string field = "keyframe " + std::to_string(k.index);
-  Result<Pose> pose = DecodePose(stmt.BlobView(2));
-  if (!pose.ok()) return pose.status().WithContext(field);
-  k.T_world_lidar = *pose;
-  k.reference = stmt.Int(3) != 0;
-  if (!stmt.IsNull(4)) {
-    Result<Features> f = DecodeFeatures(stmt.BlobView(4));
-    if (!f.ok()) return f.status().WithContext(field);
-    k.features = std::move(f).value();
-  }
-  if (!stmt.IsNull(5)) {
-    Result<BowVector> bow = DecodeBow(stmt.BlobView(5));
-    if (!bow.ok()) return bow.status().WithContext(field);
-    k.bow = std::move(bow).value();
-  }
-  if (!stmt.IsNull(6)) {
-    k.scancontext_ring_key = stmt.Int(8) == 1 ? ScanContextRingKey::kOccupancy : ScanContextRingKey::kMean;
-    if (!stmt.IsNull(9)) {
-      Result<Eigen::MatrixXf> m = DecodeMatrix(stmt.BlobView(9), stmt.Int(6), stmt.Int(7));
-      if (!m.ok()) return m.status().WithContext(field + " ScanContext");
-      k.scancontext = ScanContextFromMatrix(std::move(m).value(), k.scancontext_ring_key);
-    }
-  }
-  if (!stmt.IsNull(10)) k.thumbnail_jpeg = stmt.Blob(10);
-  if (!stmt.IsNull(11)) {
-    Result<Pose> asset_pose = DecodePose(stmt.BlobView(11));
-    if (!asset_pose.ok()) return asset_pose.status().WithContext(field + " T_asset_lidar");
-    k.T_asset_lidar = *asset_pose;
-  }
-  return k;
-}
-
-// ---------------------------------------------------------------- InsertSession steps
-
-struct AssetState {
-  std::int64_t frame_session_id = 0;
-  bool has_vocabulary = false;
-};
-
-Result<AssetState> ReadAssetState(Database& db, std::int64_t asset_id) {
-  VLMA_ASSIGN_OR_RETURN(Statement stmt,
-                        db.Prepare("SELECT frame_session_id, vocabulary IS NOT NULL FROM assets WHERE id = ?"));
-  stmt.Bind(1, asset_id);
-  VLMA_ASSIGN_OR_RETURN(const bool row, stmt.Step());
-  if (!row) return NotFound("asset " + std::to_string(asset_id) + " not found");
-  return AssetState{stmt.Int(0), stmt.Int(1) != 0};
-}
-
-Result<std::int64_t> InsertSessionRow(Database& db, std::int64_t asset_id, const NewSession& s,
-                                      const Blob& trajectory, const Blob* calibration) {
-  VLMA_ASSIGN_OR_RETURN(
-      Statement stmt,
-      db.Prepare("INSERT INTO sessions (asset_id, name, meta_asset, capture_date, camera, lidar, created_at, "
-                 "calibration, trajectory, begin_time, end_time, num_poses, num_keyframes, num_reference_keyframes, "
-                 "num_scans, bytes, alignment_state) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,0,?)"));
-  const auto num_reference = std::count_if(s.keyframes.begin(), s.keyframes.end(),
-                                           [](const KeyframeRecord& k) { return k.reference; });
-  stmt.Bind(1, asset_id).Bind(2, s.name).Bind(3, s.metadata.asset).Bind(4, s.metadata.capture_date);
-  stmt.Bind(5, s.metadata.camera).Bind(6, s.metadata.lidar).Bind(7, NowNs());
-  if (calibration != nullptr) {
-    stmt.BindBlob(8, *calibration);
-  } else {
-    stmt.BindNull(8);
-  }
-  stmt.BindBlob(9, trajectory).Bind(10, s.trajectory.begin_time()).Bind(11, s.trajectory.end_time());
-  stmt.Bind(12, static_cast<std::int64_t>(s.trajectory.size()));
-  stmt.Bind(13, static_cast<std::int64_t>(s.keyframes.size())).Bind(14, static_cast<std::int64_t>(num_reference));
-  stmt.Bind(15, static_cast<std::int64_t>(s.scans.size()));
-  stmt.Bind(16, static_cast<std::int64_t>(s.defines_asset_frame ? AlignmentState::kRoot : AlignmentState::kPending));
-  Status st = stmt.Run();
-  if (st.code() == StatusCode::kAlreadyExists) {
-    return AlreadyExists("session '" + s.name + "' already exists in asset " + std::to_string(asset_id));
-  }
-  VLMA_RETURN_IF_ERROR(st);
-  return db.LastInsertRowId();
-}
-
-Status InsertExtra(Database& db, std::int64_t session_id, const SessionMetadata& metadata) {
-  VLMA_ASSIGN_OR_RETURN(Statement stmt,
-                        db.Prepare("INSERT INTO session_extra (session_id, key, value) VALUES (?,?,?)"));
-  for (const auto& [key, value] : metadata.extra) {
-    VLMA_RETURN_IF_ERROR(stmt.Bind(1, session_id).Bind(2, key).Bind(3, value).Run());
-  }
-  return Status::Ok();
-}
-
-/// Binds a blob, or NULL when `present` is false.
-void BindOptionalBlob(Statement& stmt, int i, bool present, const Blob& blob) {
-  if (present) {
-    stmt.BindBlob(i, blob);
-  } else {
-    stmt.BindNull(i);
-  }
-}
-
-/// Inserts every keyframe; adds their blob bytes to *bytes.
-Status InsertKeyframes(Archive::Impl& impl, std::int64_t session_id, const NewSession& s, std::int64_t* bytes) {
-  VLMA_ASSIGN_OR_RETURN(
-      Statement stmt,
-      impl.db->Prepare("INSERT INTO keyframes (session_id, idx, stamp, pose, reference, features, bow, sc_rows, "
-                       "sc_cols, sc_ring_key, sc_matrix, thumbnail, asset_pose, ax, ay, az) "
-                       "VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)"));
-  for (size_t i = 0; i < s.keyframes.size(); ++i) {
-    const KeyframeRecord& k = s.keyframes[i];
-    VLMA_RETURN_IF_ERROR(impl.CountRow());
-    const Blob pose = EncodePose(k.T_world_lidar);
-    const Blob features = k.features.empty() ? Blob{} : EncodeFeatures(k.features);
-    const Blob bow = k.bow.empty() ? Blob{} : EncodeBow(k.bow);
-    const Blob matrix = k.scancontext ? EncodeMatrix(k.scancontext->matrix) : Blob{};
-    stmt.Bind(1, session_id).Bind(2, static_cast<std::int64_t>(i)).Bind(3, k.stamp).BindBlob(4, pose);
-    stmt.Bind(5, k.reference);
-    BindOptionalBlob(stmt, 6, !k.features.empty(), features);
-    BindOptionalBlob(stmt, 7, !k.bow.empty(), bow);
-    if (k.scancontext) {
-      stmt.Bind(8, static_cast<std::int64_t>(k.scancontext->matrix.rows()));
-      stmt.Bind(9, static_cast<std::int64_t>(k.scancontext->matrix.cols()));
-      stmt.Bind(10, static_cast<int>(k.scancontext_ring_key)).BindBlob(11, matrix);
-    } else {
-      stmt.BindNull(8).BindNull(9).BindNull(10).BindNull(11);
-    }
-    BindOptionalBlob(stmt, 12, !k.thumbnail_jpeg.empty(), k.thumbnail_jpeg);
-    if (s.defines_asset_frame) {  // the root's world frame is the asset frame
-      const Eigen::Vector3d t = k.T_world_lidar.translation();
-      stmt.BindBlob(13, pose).Bind(14, t.x()).Bind(15, t.y()).Bind(16, t.z());
-    } else {
-      stmt.BindNull(13).BindNull(14).BindNull(15).BindNull(16);
-    }
-    VLMA_RETURN_IF_ERROR(stmt.Run());
-    *bytes += static_cast<std::int64_t>(pose.size() + features.size() + bow.size() + matrix.size() +
-                                        k.thumbnail_jpeg.size() + (s.defines_asset_frame ? pose.size() : 0));
-  }
-  return Status::Ok();
-}
-
-Status InsertScans(Archive::Impl& impl, std::int64_t session_id, const NewSession& s, std::int64_t* bytes) {
-  VLMA_ASSIGN_OR_RETURN(Statement stmt,
-                        impl.db->Prepare("INSERT INTO scans (session_id, idx, stamp, data) VALUES (?,?,?,?)"));
-  for (size_t i = 0; i < s.scans.size(); ++i) {
-    VLMA_RETURN_IF_ERROR(impl.CountRow());
-    stmt.Bind(1, session_id).Bind(2, static_cast<std::int64_t>(i)).Bind(3, s.scans[i].stamp);
-    VLMA_RETURN_IF_ERROR(stmt.BindBlob(4, s.scans[i].data).Run());
-    *bytes += static_cast<std::int64_t>(s.scans[i].data.size());
-  }
-  return Status::Ok();
-}
-
-Status UpdateAssetForSession(Database& db, std::int64_t asset_id, std::int64_t session_id, const NewSession& s,
-                             std::uint64_t vocabulary_fingerprint) {
-  if (s.defines_asset_frame) {
-    VLMA_ASSIGN_OR_RETURN(Statement stmt, db.Prepare("UPDATE assets SET frame_session_id = ? WHERE id = ?"));
-    VLMA_RETURN_IF_ERROR(stmt.Bind(1, session_id).Bind(2, asset_id).Run());
-  }
-  if (s.vocabulary) {
-    VLMA_ASSIGN_OR_RETURN(Statement stmt,
-                          db.Prepare("UPDATE assets SET vocabulary = ?, vocabulary_fingerprint = ? WHERE id = ?"));
-    stmt.BindBlob(1, *s.vocabulary).Bind(2, static_cast<std::int64_t>(vocabulary_fingerprint)).Bind(3, asset_id);
-    VLMA_RETURN_IF_ERROR(stmt.Run());
-  }
-  return Status::Ok();
-}
-
-Result<std::uint64_t> VocabularyFingerprint(std::span<const std::uint8_t> bytes, const std::string& field) {
-  Result<Vocabulary> vocabulary = Vocabulary::Deserialize(bytes);
-  if (!vocabulary.ok()) return InvalidArgument(field + ": " + vocabulary.status().message());
-  return vocabulary->fingerprint();
 }
 
 std::uint64_t FileSize(const std::filesystem::path& path) {
@@ -552,200 +280,6 @@ Result<Vocabulary> Archive::GetAssetVocabulary(std::int64_t asset_id) {
   Result<Vocabulary> vocabulary = Vocabulary::Deserialize(stmt.BlobView(0));
   if (!vocabulary.ok()) return vocabulary.status().WithContext("asset " + std::to_string(asset_id));
   return vocabulary;
-}
-
-// ---------------------------------------------------------------- sessions
-
-Result<std::int64_t> Archive::InsertSession(std::int64_t asset_id, const NewSession& session) {
-  VLMA_RETURN_IF_ERROR(ValidateNewSession(session));
-  std::uint64_t fingerprint = 0;
-  if (session.vocabulary) {
-    VLMA_ASSIGN_OR_RETURN(fingerprint, VocabularyFingerprint(*session.vocabulary, "NewSession.vocabulary"));
-  }
-  const Blob trajectory = EncodeTrajectory(session.trajectory);
-  const Blob calibration = session.calibration ? EncodeCalibration(*session.calibration) : Blob{};
-
-  std::lock_guard<std::mutex> lock(impl_->mutex);
-  Database& db = *impl_->db;
-  impl_->rows_written = 0;
-  VLMA_ASSIGN_OR_RETURN(Transaction tx, Transaction::Begin(db, Transaction::Kind::kWrite));
-  VLMA_ASSIGN_OR_RETURN(const AssetState asset, ReadAssetState(db, asset_id));
-  if (session.defines_asset_frame && asset.frame_session_id != 0) {
-    return FailedPrecondition("asset " + std::to_string(asset_id) + " already has its frame defined by session " +
-                              std::to_string(asset.frame_session_id));
-  }
-  if (session.vocabulary && asset.has_vocabulary) {
-    return FailedPrecondition("asset " + std::to_string(asset_id) + " already has a vocabulary (it is set once)");
-  }
-  VLMA_RETURN_IF_ERROR(impl_->CountRow());
-  VLMA_ASSIGN_OR_RETURN(const std::int64_t id, InsertSessionRow(db, asset_id, session, trajectory,
-                                                                session.calibration ? &calibration : nullptr));
-  VLMA_RETURN_IF_ERROR(InsertExtra(db, id, session.metadata));
-  std::int64_t bytes = static_cast<std::int64_t>(trajectory.size() + calibration.size());
-  VLMA_RETURN_IF_ERROR(InsertKeyframes(*impl_, id, session, &bytes));
-  VLMA_RETURN_IF_ERROR(InsertScans(*impl_, id, session, &bytes));
-  VLMA_RETURN_IF_ERROR(UpdateAssetForSession(db, asset_id, id, session, fingerprint));
-  VLMA_ASSIGN_OR_RETURN(Statement update, db.Prepare("UPDATE sessions SET bytes = ? WHERE id = ?"));
-  VLMA_RETURN_IF_ERROR(update.Bind(1, bytes).Bind(2, id).Run());
-  VLMA_RETURN_IF_ERROR(tx.Commit());
-  return id;
-}
-
-Result<SessionRecord> Archive::GetSession(std::int64_t session_id) {
-  std::lock_guard<std::mutex> lock(impl_->mutex);
-  VLMA_ASSIGN_OR_RETURN(Transaction tx, Transaction::Begin(*impl_->db, Transaction::Kind::kRead));
-  VLMA_ASSIGN_OR_RETURN(std::vector<SessionRecord> sessions, QuerySessions(*impl_->db, "WHERE id = ?", session_id));
-  if (sessions.empty()) return NotFound("session " + std::to_string(session_id) + " not found");
-  return std::move(sessions.front());
-}
-
-Result<std::vector<SessionRecord>> Archive::ListSessions(std::int64_t asset_id) {
-  std::lock_guard<std::mutex> lock(impl_->mutex);
-  VLMA_ASSIGN_OR_RETURN(Transaction tx, Transaction::Begin(*impl_->db, Transaction::Kind::kRead));
-  VLMA_RETURN_IF_ERROR(RequireAsset(*impl_->db, asset_id));
-  return QuerySessions(*impl_->db, "WHERE asset_id = ? ORDER BY capture_date, created_at, id", asset_id);
-}
-
-Status Archive::DeleteSession(std::int64_t session_id) {
-  std::lock_guard<std::mutex> lock(impl_->mutex);
-  Database& db = *impl_->db;
-  VLMA_ASSIGN_OR_RETURN(Transaction tx, Transaction::Begin(db, Transaction::Kind::kWrite));
-  VLMA_ASSIGN_OR_RETURN(const std::int64_t asset_id, SessionAsset(db, session_id));
-  const std::string sid = std::to_string(session_id);
-  VLMA_ASSIGN_OR_RETURN(Statement jobs, db.Prepare("SELECT count(*) FROM jobs WHERE session_id = ? AND state IN (?, ?)"));
-  jobs.Bind(1, session_id).Bind(2, static_cast<int>(JobState::kQueued)).Bind(3, static_cast<int>(JobState::kRunning));
-  VLMA_RETURN_IF_ERROR(jobs.Step().status());
-  if (jobs.Int(0) > 0) return FailedPrecondition("session " + sid + " has a queued or running job");
-  VLMA_ASSIGN_OR_RETURN(const AssetState asset, ReadAssetState(db, asset_id));
-  if (asset.frame_session_id == session_id) {
-    VLMA_ASSIGN_OR_RETURN(Statement aligned,
-                          db.Prepare("SELECT count(*) FROM sessions WHERE asset_id = ? AND id != ? AND alignment_state = ?"));
-    aligned.Bind(1, asset_id).Bind(2, session_id).Bind(3, static_cast<int>(AlignmentState::kAligned));
-    VLMA_RETURN_IF_ERROR(aligned.Step().status());
-    if (aligned.Int(0) > 0) {
-      return FailedPrecondition("session " + sid + " defines the frame of asset " + std::to_string(asset_id) + " and " +
-                                std::to_string(aligned.Int(0)) + " other session(s) are aligned to it");
-    }
-    VLMA_ASSIGN_OR_RETURN(Statement reset, db.Prepare("UPDATE assets SET frame_session_id = 0 WHERE id = ?"));
-    VLMA_RETURN_IF_ERROR(reset.Bind(1, asset_id).Run());
-  }
-  VLMA_ASSIGN_OR_RETURN(Statement del, db.Prepare("DELETE FROM sessions WHERE id = ?"));
-  VLMA_RETURN_IF_ERROR(del.Bind(1, session_id).Run());
-  return tx.Commit();
-}
-
-Result<Trajectory> Archive::LoadTrajectory(std::int64_t session_id) {
-  std::lock_guard<std::mutex> lock(impl_->mutex);
-  VLMA_ASSIGN_OR_RETURN(Statement stmt, impl_->db->Prepare("SELECT trajectory FROM sessions WHERE id = ?"));
-  stmt.Bind(1, session_id);
-  VLMA_ASSIGN_OR_RETURN(const bool row, stmt.Step());
-  if (!row) return NotFound("session " + std::to_string(session_id) + " not found");
-  Result<Trajectory> trajectory = DecodeTrajectory(stmt.BlobView(0));
-  VLMA_RETURN_IF_ERROR(WithSession(session_id, trajectory.status()));
-  return trajectory;
-}
-
-Result<Calibration> Archive::LoadCalibration(std::int64_t session_id) {
-  std::lock_guard<std::mutex> lock(impl_->mutex);
-  VLMA_ASSIGN_OR_RETURN(Statement stmt, impl_->db->Prepare("SELECT calibration FROM sessions WHERE id = ?"));
-  stmt.Bind(1, session_id);
-  VLMA_ASSIGN_OR_RETURN(const bool row, stmt.Step());
-  if (!row) return NotFound("session " + std::to_string(session_id) + " not found");
-  if (stmt.IsNull(0)) return NotFound("session " + std::to_string(session_id) + " has no calibration");
-  Result<Calibration> calibration = DecodeCalibration(stmt.BlobView(0));
-  VLMA_RETURN_IF_ERROR(WithSession(session_id, calibration.status()));
-  return calibration;
-}
-
-Result<std::vector<KeyframeRecord>> Archive::LoadKeyframes(std::int64_t session_id, const KeyframeSelect& select) {
-  const std::string sql = std::string("SELECT idx, stamp, pose, reference, ") +
-                          (select.with_features ? "features" : "NULL") + ", " + (select.with_bow ? "bow" : "NULL") +
-                          ", " + (select.with_scancontext ? "sc_rows" : "NULL") + ", sc_cols, sc_ring_key, " +
-                          (select.with_scancontext ? "sc_matrix" : "NULL") + ", " +
-                          (select.with_thumbnails ? "thumbnail" : "NULL") +
-                          ", asset_pose FROM keyframes WHERE session_id = ?" +
-                          (select.reference_only ? " AND reference = 1" : "") + " ORDER BY idx";
-  std::lock_guard<std::mutex> lock(impl_->mutex);
-  Database& db = *impl_->db;
-  VLMA_ASSIGN_OR_RETURN(Transaction tx, Transaction::Begin(db, Transaction::Kind::kRead));
-  VLMA_RETURN_IF_ERROR(SessionAsset(db, session_id).status());
-  VLMA_ASSIGN_OR_RETURN(Statement stmt, db.Prepare(sql));
-  stmt.Bind(1, session_id);
-  std::vector<KeyframeRecord> out;
-  for (;;) {
-    VLMA_ASSIGN_OR_RETURN(const bool row, stmt.Step());
-    if (!row) return out;
-    Result<KeyframeRecord> k = ReadKeyframe(stmt);
-    VLMA_RETURN_IF_ERROR(WithSession(session_id, k.status()));
-    out.push_back(std::move(k).value());
-  }
-}
-
-Result<std::vector<TimeNs>> Archive::ScanStamps(std::int64_t session_id) {
-  std::lock_guard<std::mutex> lock(impl_->mutex);
-  Database& db = *impl_->db;
-  VLMA_ASSIGN_OR_RETURN(Transaction tx, Transaction::Begin(db, Transaction::Kind::kRead));
-  VLMA_RETURN_IF_ERROR(SessionAsset(db, session_id).status());
-  VLMA_ASSIGN_OR_RETURN(Statement stmt, db.Prepare("SELECT stamp FROM scans WHERE session_id = ? ORDER BY idx"));
-  stmt.Bind(1, session_id);
-  std::vector<TimeNs> out;
-  for (;;) {
-    VLMA_ASSIGN_OR_RETURN(const bool row, stmt.Step());
-    if (!row) return out;
-    out.push_back(stmt.Int(0));
-  }
-}
-
-namespace {
-
-/// Runs `use(blob)` on scan `index` of a session (caller holds the lock).
-template <class F>
-auto WithScanBlob(Database& db, std::int64_t session_id, std::int64_t index, F use) -> decltype(use(BlobView{})) {
-  VLMA_ASSIGN_OR_RETURN(Statement stmt, db.Prepare("SELECT data FROM scans WHERE session_id = ? AND idx = ?"));
-  stmt.Bind(1, session_id).Bind(2, index);
-  VLMA_ASSIGN_OR_RETURN(const bool row, stmt.Step());
-  if (!row) {
-    VLMA_RETURN_IF_ERROR(SessionAsset(db, session_id).status());
-    return NotFound("session " + std::to_string(session_id) + " has no scan " + std::to_string(index));
-  }
-  return use(stmt.BlobView(0));
-}
-
-Result<PointCloud> DecodeStoredScan(std::int64_t session_id, std::int64_t index, BlobView blob) {
-  Result<PointCloud> cloud = DecodeScan(blob);
-  if (!cloud.ok()) {
-    return cloud.status().WithContext("session " + std::to_string(session_id) + " scan " + std::to_string(index));
-  }
-  return cloud;
-}
-
-}  // namespace
-
-Result<PointCloud> Archive::LoadScan(std::int64_t session_id, std::int64_t index) {
-  std::lock_guard<std::mutex> lock(impl_->mutex);
-  return WithScanBlob(*impl_->db, session_id, index,
-                      [&](BlobView blob) { return DecodeStoredScan(session_id, index, blob); });
-}
-
-Result<std::vector<PointCloud>> Archive::LoadScans(std::int64_t session_id, std::span<const std::int64_t> indices) {
-  std::lock_guard<std::mutex> lock(impl_->mutex);
-  Database& db = *impl_->db;
-  VLMA_ASSIGN_OR_RETURN(Transaction tx, Transaction::Begin(db, Transaction::Kind::kRead));
-  std::vector<PointCloud> out;
-  out.reserve(indices.size());
-  for (const std::int64_t index : indices) {
-    VLMA_ASSIGN_OR_RETURN(PointCloud cloud, WithScanBlob(db, session_id, index, [&](BlobView blob) {
-                            return DecodeStoredScan(session_id, index, blob);
-                          }));
-    out.push_back(std::move(cloud));
-  }
-  return out;
-}
-
-Result<std::vector<std::uint8_t>> Archive::LoadScanBlob(std::int64_t session_id, std::int64_t index) {
-  std::lock_guard<std::mutex> lock(impl_->mutex);
-  return WithScanBlob(*impl_->db, session_id, index,
-                      [](BlobView blob) { return Result<std::vector<std::uint8_t>>(Blob(blob.begin(), blob.end())); });
 }
 
 // ---------------------------------------------------------------- sizes, integrity

@@ -1,11 +1,13 @@
 #pragma once
 /// Internal to vlma_storage: Archive's private state, shared by archive.cpp,
-/// archive_alignment.cpp and archive_jobs.cpp, plus small helpers they all use.
+/// archive_sessions.cpp, archive_alignment.cpp and archive_jobs.cpp, plus small helpers
+/// they all use.
 
 #include <cstdint>
 #include <filesystem>
 #include <memory>
 #include <mutex>
+#include <span>
 #include <string>
 
 #include "core/status.h"
@@ -42,6 +44,17 @@ Status CheckFinite(double v, const std::string& field);
 Result<std::int64_t> SessionAsset(Database& db, std::int64_t session_id);
 /// NOT_FOUND "asset <id> not found" unless it exists.
 Status RequireAsset(Database& db, std::int64_t asset_id);
+
+/// What InsertSession, DeleteSession and SetAssetVocabulary check of an asset.
+struct AssetState {
+  std::int64_t frame_session_id = 0;
+  bool has_vocabulary = false;
+};
+/// NOT_FOUND "asset <id> not found".
+Result<AssetState> ReadAssetState(Database& db, std::int64_t asset_id);
+/// Vocabulary::fingerprint() of serialized vocabulary bytes; INVALID_ARGUMENT naming `field`
+/// when they do not deserialize.
+Result<std::uint64_t> VocabularyFingerprint(std::span<const std::uint8_t> bytes, const std::string& field);
 
 }  // namespace storage_internal
 }  // namespace vlma
