@@ -2,11 +2,12 @@ add_library(vlma_io
   trajectory.cpp
   pointcloud.cpp
   image.cpp
-  yaml.cpp
+  yaml_reader.cpp
   calibration.cpp
   session.cpp)
 target_include_directories(vlma_io PUBLIC ${PROJECT_SOURCE_DIR})
 target_include_directories(vlma_io SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+find_package(yaml-cpp REQUIRED)  # libyaml-cpp-dev: every YAML but OpenCV FileStorage files
 target_link_libraries(vlma_io
   PUBLIC vlma_core
-  PRIVATE opencv_core opencv_imgcodecs opencv_imgproc)
+  PRIVATE opencv_core opencv_imgcodecs opencv_imgproc yaml-cpp)

@@ -8,6 +8,7 @@
 #include <optional>
 
 #include <Eigen/SVD>
+#include <opencv2/core.hpp>
 
 #include "core/se3.h"
 #include "io/yaml.h"
@@ -205,41 +206,6 @@ Result<Pose> ReadPose(const Doc& doc, const YamlNode& node, const std::string& f
   return T;
 }
 
-// ---------------------------------------------------------------- writing
-
-void AppendNumber(std::string& out, double v) {
-  char buf[32];
-  const auto [ptr, ec] = std::to_chars(buf, buf + sizeof(buf), v);
-  out.append(buf, ec == std::errc() ? ptr : buf);
-}
-
-std::string OpenCvMatrix(int rows, int cols, const std::vector<double>& data) {
-  std::string s = "!!opencv-matrix {rows: " + std::to_string(rows) + ", cols: " + std::to_string(cols) + ", dt: d, data: [";
-  for (size_t i = 0; i < data.size(); ++i) {
-    if (i > 0) s += ", ";
-    AppendNumber(s, data[i]);
-  }
-  return s + "]}";
-}
-
-/// Plain if it is a simple word, otherwise double-quoted (readable by OpenCV and by ParseYaml).
-std::string YamlString(const std::string& s) {
-  const bool plain = !s.empty() && std::all_of(s.begin(), s.end(), [](unsigned char c) {
-    return std::isalnum(c) || c == '_' || c == '-' || c == '.' || c == '/';
-  });
-  if (plain && s.front() != '-') return s;
-  std::string q = "\"";
-  for (char c : s) {
-    if (c == '"' || c == '\\') q += '\\';
-    if (c == '\n') {
-      q += "\\n";
-      continue;
-    }
-    q += c;
-  }
-  return q + "\"";
-}
-
 }  // namespace
 
 Status Calibration::Validate() const {
@@ -309,21 +275,25 @@ Status WriteCalibration(const std::filesystem::path& path, const Calibration& ca
   std::vector<double> T(16);
   for (int i = 0; i < 16; ++i) T[i] = calibration.T_lidar_camera.matrix()(i / 4, i % 4);
 
-  std::string out = "%YAML:1.0\n";
-  out += "camera_name: " + YamlString(calibration.camera_name) + "\n";
-  out += std::string("camera_model: ") + CameraModelName(c.model) + "\n";
-  out += std::string("distortion_model: ") + dist_model + "\n";
-  out += "image_width: " + std::to_string(c.width) + "\n";
-  out += "image_height: " + std::to_string(c.height) + "\n";
-  out += "camera_matrix: " + OpenCvMatrix(3, 3, {c.fx, 0, c.cx, 0, c.fy, c.cy, 0, 0, 1}) + "\n";
-  out += "distortion_coefficients: " + OpenCvMatrix(1, static_cast<int>(D.size()), D) + "\n";
-  out += "T_lidar_camera: " + OpenCvMatrix(4, 4, T) + "\n";
-
-  std::ofstream file(path, std::ios::binary | std::ios::trunc);
-  if (!file) return FailedPrecondition("cannot open '" + path.string() + "' for writing");
-  file << out;
-  file.close();
-  if (!file) return DataLoss("error while writing '" + path.string() + "'");
+  try {
+    cv::FileStorage fs(".yaml", cv::FileStorage::WRITE | cv::FileStorage::MEMORY | cv::FileStorage::FORMAT_YAML);
+    fs << "camera_name" << calibration.camera_name;
+    fs << "camera_model" << CameraModelName(c.model);
+    fs << "distortion_model" << dist_model;
+    fs << "image_width" << c.width;
+    fs << "image_height" << c.height;
+    fs << "camera_matrix" << cv::Mat(cv::Matx33d(c.fx, 0, c.cx, 0, c.fy, c.cy, 0, 0, 1));
+    fs << "distortion_coefficients" << cv::Mat(1, static_cast<int>(D.size()), CV_64F, const_cast<double*>(D.data()));
+    fs << "T_lidar_camera" << cv::Mat(4, 4, CV_64F, T.data());
+    const std::string out = fs.releaseAndGetString();
+    std::ofstream file(path, std::ios::binary | std::ios::trunc);
+    if (!file) return FailedPrecondition("cannot open '" + path.string() + "' for writing");
+    file << out;
+    file.close();
+    if (!file) return DataLoss("error while writing '" + path.string() + "'");
+  } catch (const cv::Exception& e) {
+    return InvalidArgument("cannot write '" + path.string() + "': " + e.what());
+  }
   return Status::Ok();
 }
 

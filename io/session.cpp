@@ -1,5 +1,7 @@
 #include "io/session.h"
 
+#include <yaml-cpp/yaml.h>
+
 #include <algorithm>
 #include <cctype>
 #include <charconv>
@@ -31,24 +33,6 @@ constexpr size_t kMessageErrors = 3;  // errors quoted in the failing Status
 std::string Lower(std::string s) {
   std::transform(s.begin(), s.end(), s.begin(), [](unsigned char c) { return std::tolower(c); });
   return s;
-}
-
-/// Plain if it is a simple word, otherwise double-quoted with escapes.
-std::string YamlString(const std::string& s) {
-  const bool plain = !s.empty() && s.front() != '-' && std::all_of(s.begin(), s.end(), [](unsigned char c) {
-    return std::isalnum(c) || c == '_' || c == '-' || c == '.' || c == '/';
-  });
-  if (plain) return s;
-  std::string q = "\"";
-  for (char c : s) {
-    if (c == '\n') {
-      q += "\\n";
-      continue;
-    }
-    if (c == '"' || c == '\\') q += '\\';
-    q += c;
-  }
-  return q + "\"";
 }
 
 bool IsIsoDate(const std::string& s) {
@@ -282,7 +266,8 @@ Status WriteMetadata(const std::filesystem::path& path, const SessionMetadata& m
     return InvalidArgument("cannot write '" + path.string() + "': capture_date '" + metadata.capture_date +
                            "' is not an ISO 8601 date (YYYY-MM-DD)");
   }
-  std::string out;
+  YAML::Emitter out;
+  out << YAML::BeginMap;
   const std::pair<const char*, const std::string*> known[] = {{"asset", &metadata.asset},
                                                               {"capture_date", &metadata.capture_date},
                                                               {"camera", &metadata.camera},
@@ -291,15 +276,17 @@ Status WriteMetadata(const std::filesystem::path& path, const SessionMetadata& m
     if (metadata.extra.count(key) != 0) {
       return InvalidArgument("cannot write '" + path.string() + "': extra key '" + key + "' clashes with a field");
     }
-    out += std::string(key) + ": " + (value->empty() ? "\"\"" : YamlString(*value)) + "\n";
+    out << YAML::Key << key << YAML::Value << YAML::DoubleQuoted << *value;
   }
   for (const auto& [key, value] : metadata.extra) {
     if (key.empty()) return InvalidArgument("cannot write '" + path.string() + "': empty extra key");
-    out += YamlString(key) + ": " + (value.empty() ? "\"\"" : YamlString(value)) + "\n";
+    out << YAML::Key << YAML::DoubleQuoted << key << YAML::Value << YAML::DoubleQuoted << value;
   }
+  out << YAML::EndMap;
+  if (!out.good()) return InvalidArgument("cannot write '" + path.string() + "': " + out.GetLastError());
   std::ofstream file(path, std::ios::binary | std::ios::trunc);
   if (!file) return FailedPrecondition("cannot open '" + path.string() + "' for writing");
-  file << out;
+  file << out.c_str() << "\n";
   file.close();
   if (!file) return DataLoss("error while writing '" + path.string() + "'");
   return Status::Ok();

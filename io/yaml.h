@@ -1,13 +1,18 @@
 #pragma once
-/// A small YAML reader for the subset calibration files use: block mappings and sequences
-/// (indentation), flow sequences/mappings ([a, b], {k: v}), plain and quoted scalars,
-/// comments, '%' directives and '---' (ignored), and tags such as !!opencv-matrix (kept
-/// as YamlNode::tag). Every node remembers its source line for error messages.
-/// Not supported (rejected with a message): anchors/aliases, multi-line block scalars.
+/// YAML documents as one small read-only tree for the calibration, metadata and bag
+/// readers, parsed by well-kept libraries:
+///  - OpenCV FileStorage YAML (first line "%YAML:1.0", `!!opencv-matrix` maps) through
+///    cv::FileStorage; node lines come from where each key sits in the text;
+///  - every other YAML (ROS camera_info, Kalibr camchains, metadata.yaml, rosbag2
+///    metadata.yaml) through yaml-cpp, lines from its marks.
+/// Every node remembers its 1-based source line for "<file>:<line>: field '<name>': ..."
+/// messages. Duplicate keys are an error (neither library reports them); so are documents
+/// of more than 1e6 nodes (alias bombs). Tags are kept as written ("!!opencv-matrix") for
+/// yaml-cpp documents, empty for FileStorage ones.
+/// Thread safety: reentrant free functions; a YamlNode is an immutable value.
 
-#include <map>
-#include <memory>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "core/status.h"
@@ -35,8 +40,10 @@ struct YamlNode {
   Result<std::vector<double>> AsDoubles(const std::string& source, const std::string& name) const;
 };
 
-/// Parses text; `source` names the file in messages.
+/// Parses text; `source` names the file in messages. A syntax error is INVALID_ARGUMENT
+/// "<source>:<line>:<column>: <the library's reason>".
 Result<YamlNode> ParseYaml(const std::string& text, const std::string& source);
+/// Reads and parses a file (at most 16 MiB). NOT_FOUND when it does not exist.
 Result<YamlNode> ReadYamlFile(const std::string& path);
 
 }  // namespace vlma

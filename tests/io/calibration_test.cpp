@@ -84,17 +84,21 @@ TEST(Calibration, WritesTheDocumentedLayout) {
   c.T_lidar_camera.translation() = Eigen::Vector3d(0.1, 0, 0);
   TempDir dir;
   ASSERT_TRUE(WriteCalibration(dir / "c.yaml", c).ok());
-  EXPECT_EQ(test::ReadFile(dir / "c.yaml"),
-            "%YAML:1.0\n"
-            "camera_name: cam0\n"
-            "camera_model: pinhole\n"
-            "distortion_model: radtan\n"
-            "image_width: 640\n"
-            "image_height: 480\n"
-            "camera_matrix: !!opencv-matrix {rows: 3, cols: 3, dt: d, data: [500, 0, 320, 0, 500, 240, 0, 0, 1]}\n"
-            "distortion_coefficients: !!opencv-matrix {rows: 1, cols: 5, dt: d, data: [0.1, -0.2, 0, 0, 1e-05]}\n"
-            "T_lidar_camera: !!opencv-matrix {rows: 4, cols: 4, dt: d, data: [1, 0, 0, 0.1, 0, 1, 0, 0, 0, 0, 1, 0, "
-            "0, 0, 0, 1]}\n");
+  // cv::FileStorage writes it: the header, the documented keys in order, matrices tagged.
+  const std::string text = test::ReadFile(dir / "c.yaml");
+  EXPECT_EQ(text.rfind("%YAML:1.0\n", 0), 0u) << text;
+  std::size_t at = 0;
+  for (const char* key : {"camera_name: cam0\n", "camera_model: pinhole\n", "distortion_model: radtan\n",
+                          "image_width: 640\n", "image_height: 480\n", "camera_matrix: !!opencv-matrix",
+                          "distortion_coefficients: !!opencv-matrix", "T_lidar_camera: !!opencv-matrix"}) {
+    const std::size_t next = text.find(key, at);
+    EXPECT_NE(next, std::string::npos) << key << " (in order) in\n" << text;
+    if (next != std::string::npos) at = next;
+  }
+  auto back = ReadCalibration(dir / "c.yaml");
+  ASSERT_TRUE(back.ok()) << back.status().ToString();
+  EXPECT_EQ(back->camera.distortion, c.camera.distortion);  // exact: %.17g
+  EXPECT_EQ(back->T_lidar_camera.matrix(), c.T_lidar_camera.matrix());
 }
 
 TEST(Calibration, OpenCvFileStorageReadsWhatWeWrite) {

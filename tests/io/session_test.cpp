@@ -320,10 +320,11 @@ TEST(Session, CalibrationAndMetadataErrorsCarryLineAndField) {
   WriteFile(dir / "calibration.yaml", calib);
   WriteFile(dir / "metadata.yaml", "asset: a\ncapture_date: 01/05/2026\n");
   const SessionReport report = Load(dir.path());
-  const SessionIssue* c = FindIssue(report, "calibration.yaml", 5, "must be positive");
+  // calibration.yaml as cv::FileStorage writes it: "%YAML:1.0", "---", camera_name, ...
+  const SessionIssue* c = FindIssue(report, "calibration.yaml", 6, "must be positive");
   ASSERT_NE(c, nullptr) << report.ToString();
   EXPECT_EQ(c->field, "image_width");
-  EXPECT_EQ(c->ToString(), "error: calibration.yaml:5: field image_width: must be positive, got -64");
+  EXPECT_EQ(c->ToString(), "error: calibration.yaml:6: field image_width: must be positive, got -64");
   const SessionIssue* m = FindIssue(report, "metadata.yaml", 2, "not an ISO 8601 date");
   ASSERT_NE(m, nullptr) << report.ToString();
   EXPECT_EQ(m->field, "capture_date");

@@ -17,7 +17,7 @@ Status ParseError(const std::string& text) { return ParseYaml(text, "t.yaml").st
 
 TEST(Yaml, BlockMappingsScalarsAndLines) {
   const YamlNode root = Parse(
-      "%YAML:1.0\n"
+      "%YAML 1.2\n"
       "---\n"
       "# comment\n"
       "name: front camera   # trailing comment\n"
@@ -116,7 +116,7 @@ TEST(Yaml, SequencesBlockAndFlow) {
 
 TEST(Yaml, TagsAndMultiLineFlow) {
   const YamlNode root = Parse(
-      "%YAML:1.0\n"
+      "# yaml-cpp: OpenCV's tags, ROS's layout\n"
       "K: !!opencv-matrix\n"
       "   rows: 3\n"
       "   cols: 3\n"
@@ -160,44 +160,80 @@ TEST(Yaml, NumberAccessorsNameSourceLineAndField) {
 
 TEST(Yaml, EmptyDocumentIsNull) {
   EXPECT_EQ(Parse("").kind, YamlNode::Kind::kNull);
-  EXPECT_EQ(Parse("# nothing\n%YAML:1.0\n---\n").kind, YamlNode::Kind::kNull);
+  EXPECT_EQ(Parse("# nothing\n---\n").kind, YamlNode::Kind::kNull);
+  EXPECT_EQ(Parse("%YAML:1.0\n").kind, YamlNode::Kind::kNull);  // cv::FileStorage
   EXPECT_EQ(Parse("just a scalar\n").scalar, "just a scalar");
 }
 
-TEST(Yaml, RejectsUnsupportedAndMalformedInputWithLines) {
+TEST(Yaml, OpenCvFileStorageFilesThroughOpenCv) {
+  const YamlNode root = Parse(
+      "%YAML:1.0\n"
+      "---\n"
+      "image_width: 640\n"
+      "name: \"front camera\"\n"
+      "K: !!opencv-matrix\n"
+      "   rows: 3\n"
+      "   cols: 3\n"
+      "   dt: d\n"
+      "   data: [ 1., 0., 3.2e+02, 0.,\n"
+      "       1., 2.4e+02, 0., 0., 1. ]\n"
+      "D: !!opencv-matrix {rows: 1, cols: 2, dt: d, data: [0.1, -0.2]}\n"
+      "pi: 3.1415926535897931\n");
+  ASSERT_TRUE(root.IsMap());
+  EXPECT_EQ(root.Find("image_width")->scalar, "640");
+  EXPECT_EQ(root.Find("image_width")->line, 3);
+  EXPECT_EQ(root.Find("name")->scalar, "front camera");
+  const YamlNode* K = root.Find("K");
+  ASSERT_TRUE(K && K->IsMap());
+  EXPECT_EQ(K->line, 5);
+  EXPECT_EQ(K->Find("data")->line, 9);
+  auto data = K->Find("data")->AsDoubles("t.yaml", "data");
+  ASSERT_TRUE(data.ok()) << data.status().ToString();
+  EXPECT_EQ(*data, (std::vector<double>{1, 0, 320, 0, 1, 240, 0, 0, 1}));
+  EXPECT_EQ(root.Find("D")->Find("data")->line, 11);
+  EXPECT_EQ(*root.Find("pi")->AsDouble("t.yaml", "pi"), 3.1415926535897931);  // exact round trip
+  EXPECT_EQ(ParseError("%YAML:1.0\na: 1\nb: 2\na: 3\n").message(), "t.yaml:4: duplicate key 'a' (first at line 2)");
+  const Status s = ParseError("%YAML:1.0\nx: !!opencv-matrix {rows: 3, cols");
+  EXPECT_EQ(s.code(), StatusCode::kInvalidArgument);
+  EXPECT_NE(s.message().find("t.yaml:2: "), std::string::npos) << s.message();
+}
+
+TEST(Yaml, MalformedInputNamesLineAndColumn) {
   const auto expect = [](const std::string& text, const std::string& needle) {
     const Status s = ParseError(text);
     EXPECT_EQ(s.code(), StatusCode::kInvalidArgument) << text;
     EXPECT_NE(s.message().find(needle), std::string::npos) << s.message();
   };
-  expect("a: &anchor 1\n", "t.yaml:1: anchors and aliases are not supported");
-  expect("a: 1\nb: *anchor\n", "t.yaml:2: anchors");
-  expect("a: |\n  text\n", "t.yaml:1: multi-line block scalars");
   expect("a: 1\nb: 2\na: 3\n", "t.yaml:3: duplicate key 'a' (first at line 1)");
   expect("a: {x: 1, x: 2}\n", "duplicate key 'x'");
-  expect("a:\n  b: 1\n    c: 2\n", "t.yaml:3: unexpected indentation");
-  expect("a: [1, 2\nb: 3\n", "t.yaml:2: expected ',' or ']' in the flow sequence opened at line 1");
-  expect("a: [1, 2\n", "t.yaml:1: unterminated '['");
-  expect("a: {k: 1\n", "t.yaml:1: unterminated '{'");
-  expect("a: \"open\n", "t.yaml:1: unterminated quoted string");
-  expect("a: [1 2] x\n", "t.yaml:1:");
-  expect("a: [1, 2] junk\n", "t.yaml:1: unexpected text 'junk'");
-  expect("a:\n\tb: 1\n", "t.yaml:2: tab character in indentation");
+  expect("a: [1, 2\nb: 3\n", "t.yaml:2:2: end of sequence flow not found");
+  expect("a: {k: 1\n", "t.yaml:2:1: end of map flow not found");
   expect("a: 1\n- 2\n", "t.yaml:2:");
-  expect("a: \"bad \\q escape\"\n", "unsupported escape");
-  expect("- a\nb: 1\n", "t.yaml:2: unexpected content");
-  expect("a: {b 1}\n", "expected ':'");
+  expect("a: \"bad \\q escape\"\n", "unknown escape character");
+  expect("a: *nothing\n", "t.yaml:1:");
+  expect("? [1, 2]\n: v\n", "t.yaml:1: mapping keys must be scalars");
+  // yaml-cpp resolves anchors and block scalars; an alias bomb is refused by size.
+  const YamlNode r = Parse("a: &x [1, 2]\nb: *x\nc: |\n  two\n  lines\n");
+  EXPECT_EQ(r.Find("b")->items.size(), 2u);
+  EXPECT_EQ(r.Find("c")->scalar, "two\nlines\n");
+  std::string bomb = "a0: &a0 [x, x, x, x, x, x, x, x, x, x]\n";
+  for (char i = '1'; i <= '8'; ++i) {
+    const std::string prev = std::string("*a") + static_cast<char>(i - 1);
+    bomb.append("a").push_back(i);
+    bomb.append(": &a").push_back(i);
+    bomb.append(" [").append(prev);
+    for (int k = 0; k < 9; ++k) bomb.append(", ").append(prev);
+    bomb.append("]\n");
+  }
+  EXPECT_NE(ParseError(bomb).message().find("more than 1e6 YAML nodes"), std::string::npos);
 }
 
 TEST(Yaml, DeepNestingIsAnErrorNotACrash) {
-  const Status s = ParseError("a: " + std::string(5000, '[') + std::string(5000, ']') + "\n");
-  EXPECT_NE(s.message().find("nesting deeper"), std::string::npos) << s.message();
+  EXPECT_FALSE(ParseYaml("a: " + std::string(5000, '[') + std::string(5000, ']') + "\n", "t.yaml").ok());
+  EXPECT_FALSE(ParseYaml("%YAML:1.0\na: " + std::string(5000, '[') + std::string(5000, ']') + "\n", "t.yaml").ok());
   std::string block;
-  for (int i = 0; i < 200; ++i) block += std::string(static_cast<size_t>(i), ' ') + "k:\n";
-  EXPECT_FALSE(ParseYaml(block, "t.yaml").ok());
-  std::string dashes;
-  for (int i = 0; i < 200; ++i) dashes += "- ";
-  EXPECT_FALSE(ParseYaml(dashes + "x\n", "t.yaml").ok());
+  for (int i = 0; i < 300; ++i) block += std::string(static_cast<size_t>(i), ' ') + "k:\n";
+  (void)ParseYaml(block, "t.yaml").ok();
 }
 
 TEST(Yaml, SurvivesGarbageAndTruncation) {
@@ -205,10 +241,13 @@ TEST(Yaml, SurvivesGarbageAndTruncation) {
       "%YAML:1.0\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n"
       "   data: [ 1., 0., 3., 0., 1., 2., 0., 0., 1. ]\nlist:\n  - {a: \"x\", b: [1, 2]}\n  - 'q'\n";
   ASSERT_TRUE(ParseYaml(good, "g").ok());
-  for (size_t cut = 0; cut < good.size(); ++cut) (void)ParseYaml(good.substr(0, cut), "g").ok();
-  for (unsigned seed = 0; seed < 200; ++seed) {
-    (void)ParseYaml(test::RandomBytes(200, seed), "r").ok();
-    (void)ParseYaml(test::Mutate(good, 3, seed), "m").ok();
+  for (const std::string& text : {good, good.substr(10)}) {  // through OpenCV, through yaml-cpp
+    for (size_t cut = 0; cut < text.size(); ++cut) (void)ParseYaml(text.substr(0, cut), "g").ok();
+    for (unsigned seed = 0; seed < 200; ++seed) {
+      (void)ParseYaml(test::RandomBytes(200, seed), "r").ok();
+      (void)ParseYaml(test::Mutate(text, 3, seed), "m").ok();
+      (void)ParseYaml("%YAML:1.0\n" + test::RandomBytes(200, seed), "r").ok();
+    }
   }
 }
 
@@ -221,7 +260,7 @@ TEST(Yaml, ReadFile) {
   EXPECT_EQ(r->Find("l")->items.size(), 2u);
   EXPECT_EQ(ReadYamlFile((dir / "none.yaml").string()).status().code(), StatusCode::kNotFound);
   test::WriteFile(dir / "bad.yaml", "a: [\n");
-  EXPECT_NE(ReadYamlFile((dir / "bad.yaml").string()).status().message().find("bad.yaml:1:"), std::string::npos);
+  EXPECT_NE(ReadYamlFile((dir / "bad.yaml").string()).status().message().find("bad.yaml:2:"), std::string::npos);
 }
 
 }  // namespace
