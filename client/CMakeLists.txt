@@ -3,6 +3,7 @@
 find_package(gRPC CONFIG REQUIRED)
 find_package(OpenSSL REQUIRED)  # SHA-256 of uploads (libssl-dev, a dependency of libgrpc-dev)
 find_package(ZLIB REQUIRED)     # CRC-32 of upload chunks
+find_package(CLI11 CONFIG REQUIRED)  # command lines (libcli11-dev, header-only)
 
 # The network-free parts of the remote commands (upload archive passes, checksums,
 # argument parsing, tables, progress lines); tests/client links them too.
@@ -23,7 +24,7 @@ add_library(vlma_client_util STATIC
   upload_archive.cpp
   ${VLMA_CLIENT_TAR_SOURCES})
 target_include_directories(vlma_client_util PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(vlma_client_util PUBLIC vlma_core PRIVATE OpenSSL::Crypto ZLIB::ZLIB)
+target_link_libraries(vlma_client_util PUBLIC vlma_core CLI11::CLI11 PRIVATE OpenSSL::Crypto ZLIB::ZLIB)
 if(TARGET vlma_tar)
   target_link_libraries(vlma_client_util PUBLIC vlma_tar)
 endif()

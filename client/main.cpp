@@ -1,9 +1,11 @@
-// vlma: command-line client. Offline commands work on session folders; remote commands
-// talk to a vlma-server (client/remote.h).
+// vlma: command-line client on CLI11. Offline commands work on session folders; remote
+// commands talk to a vlma-server (client/remote.h).
 #include <malloc.h>
 
+#include <CLI/CLI.hpp>
 #include <cstdio>
-#include <cstring>
+#include <functional>
+#include <iostream>
 #include <string>
 #include <vector>
 
@@ -11,41 +13,107 @@
 #include "client/remote.h"
 
 namespace {
-constexpr const char* kUsage = R"(usage: vlma [--server ADDR] [--json] [--timeout S] <command> [options]
 
-Offline commands (session folders, no server needed):
-  align     --reference REF --target TGT --out OUT [--method vlma|vlma-rigid|vma|lma|gicp]
-            [--no-scancontext] [--no-verify] [--threads N] [--quiet]
-  evaluate  --reference REF --target TGT --alignment OUT [--reference-trajectory FILE] [--json]
-  plot      --out FIGURE.png [--map MAP.ply] [--title TEXT] [LABEL=]TRAJECTORY.tum ...
+using namespace vlma::cli;
+using vlma::Status;
 
+constexpr int kExitUsage = 2;
+
+constexpr const char* kFooter = R"(
+Offline commands take session folders and need no server. Remote commands talk to a
+vlma-server over gRPC; their options --server, --json and --timeout go before or after
+the command's name:
+  upload SESSION_DIR --asset NAME [--name SESSION_NAME]     (resumable, progress bar)
+  align SESSION_ID [--method M] [--reference ID,...] [--no-wait]
+  assets | create-asset NAME | sessions --asset NAME | jobs [--session ID]
+  history --asset NAME [--at X,Y,Z [--radius R] [--max-sessions N]]
+  export trajectory SESSION_ID [--frame asset|session|session:ID] --out FILE|-  (TUM)
+  export map SESSION_ID [--frame asset|session|session:ID] --out FILE.ply [--voxel V]
+--server defaults to $VLMA_SERVER, else 127.0.0.1:50051.
+
+`vlma align SESSION_ID` is the remote command, `vlma align --reference REF ...` the offline one.
+Run `vlma <command> --help` for a command's options.
+
+Exit codes: 0 ok; 2 bad input or usage, including requests the server rejects as
+invalid (INVALID_ARGUMENT, NOT_FOUND, ALREADY_EXISTS, FAILED_PRECONDITION, OUT_OF_RANGE);
+3 no_overlap (align); 4 server unreachable or server-side error.
 )";
 
-constexpr const char* kMore = "\nRun `vlma <command> --help` for a command's options.\n";
+/// Everything one command line can fill.
+struct CommandLine {
+  RemoteOptions remote;
+  OfflineAlignArgs offline_align;
+  AlignArgs align;
+  EvaluateArgs evaluate;
+  PlotArgs plot;
+  UploadArgs upload;
+  CreateAssetArgs create_asset;
+  SessionsArgs sessions;
+  JobsArgs jobs;
+  HistoryArgs history;
+  ExportArgs export_args;
+};
 
-void PrintUsage(std::FILE* to) {
-  std::fputs(kUsage, to);
-  std::fputs(vlma::cli::RemoteUsage(), to);
-  std::fputs(kMore, to);
+int Usage(const std::string& command, const std::string& message) {
+  std::cerr << "vlma" << (command.empty() ? "" : " " + command) << ": " << message << "\n"
+            << "Run `vlma" << (command.empty() ? "" : " " + command) << " --help` for the options.\n";
+  return kExitUsage;
 }
 
-bool IsGlobalOption(const std::string& a) { return a == "--server" || a == "--json" || a == "--timeout"; }
-
-/// `vlma align SESSION_ID ...` is remote; `vlma align --reference ...` is offline.
-bool IsRemoteAlign(int argc, char** argv, int cmd_index) {
-  return cmd_index + 1 < argc && argv[cmd_index + 1][0] != '-';
+/// A remote command: its arguments are checked, then the shared options, then it runs.
+template <class A>
+std::function<int()> Remote(CommandLine& cl, const char* name, A& args, Status (*check)(A&),
+                            int (*run)(const RemoteOptions&, const A&)) {
+  return [&cl, name, &args, check, run]() -> int {
+    if (Status st = check(args); !st.ok()) return Usage(name, st.message());
+    if (Status st = FinishRemoteOptions(cl.remote); !st.ok()) return Usage(name, st.message());
+    return run(cl.remote, args);
+  };
 }
 
-int Offline(const std::string& cmd, int argc, char** argv, int cmd_index, bool had_globals) {
-  if (had_globals) {
-    std::fprintf(stderr, "vlma: --server/--json/--timeout before '%s' are for remote commands; the offline "
-                         "command takes its own options after its name\n", cmd.c_str());
-    return 2;
+/// `align`: the remote form when SESSION_ID is given, else the offline one.
+int Align(CommandLine& cl, const CLI::App& app, const CLI::App& sub) {
+  const bool remote = !cl.align.session.empty();
+  if (remote) {
+    for (const CLI::Option* o : sub.get_options()) {
+      if (o->count() > 0 && o->get_group().rfind("Offline", 0) == 0) {
+        return Usage("align", o->get_name() + " is an option of the offline align (vlma align --reference REF "
+                              "--target TGT --out OUT); with SESSION_ID the alignment runs on the server");
+      }
+    }
+    if (Status st = CheckAlignArgs(cl.align); !st.ok()) return Usage("align", st.message());
+    if (Status st = FinishRemoteOptions(cl.remote); !st.ok()) return Usage("align", st.message());
+    return RunAlignRemote(cl.remote, cl.align);
   }
-  if (cmd == "align") return vlma::cli::AlignCommand(argc - cmd_index, argv + cmd_index);
-  if (cmd == "plot") return vlma::cli::PlotCommand(argc - cmd_index, argv + cmd_index);
-  return vlma::cli::EvaluateCommand(argc - cmd_index, argv + cmd_index);
+  if (RemoteOptionsGiven(app) || RemoteOptionsGiven(sub) || cl.align.no_wait) {
+    return Usage("align", "--server, --json, --timeout and --no-wait are for the remote align (vlma align SESSION_ID)");
+  }
+  OfflineAlignArgs& o = cl.offline_align;
+  o.reference = cl.align.reference_list;
+  o.method = cl.align.method.empty() ? "vlma" : cl.align.method;
+  o.no_scancontext = cl.align.no_scancontext;
+  o.no_verify = cl.align.no_verify;
+  o.no_lidar_retrieval = cl.align.no_lidar_retrieval;
+  return AlignCommand(o);
 }
+
+CLI::App* AddAlign(CLI::App& app, CommandLine& cl) {
+  CLI::App* sub = app.add_subcommand(
+      "align", "align two session folders (offline: --reference REF --target TGT --out OUT), or queue the alignment "
+               "of an uploaded session on the server (remote: SESSION_ID)");
+  sub->add_option("SESSION_ID", cl.align.session, "remote: the uploaded session to align");
+  sub->add_option("--reference", cl.align.reference_list,
+                  "offline: the reference session folder; remote: align against these placed sessions only (ID,...)");
+  sub->add_option("--method", cl.align.method, "vlma | vlma-rigid | vma | lma | gicp (default vlma)");
+  sub->add_flag("--no-scancontext", cl.align.no_scancontext, "no ScanContext filter of the visual matches");
+  sub->add_flag("--no-verify", cl.align.no_verify, "no essential-matrix verification");
+  sub->add_flag("--no-lidar-retrieval", cl.align.no_lidar_retrieval, "no lidar (ScanContext) retrieval of matches");
+  DefineOfflineAlignArgs(*sub, cl.offline_align);
+  DefineAlignArgs(*sub, cl.align);
+  AddRemoteOptions(*sub, cl.remote);
+  return sub;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -53,31 +121,82 @@ int main(int argc, char** argv) {
   // in the heap instead of unmapping it (page faults were ~10 % of the CPU time).
   mallopt(M_MMAP_THRESHOLD, 64 << 20);
   mallopt(M_TRIM_THRESHOLD, 256 << 20);
-  // Global options before the command.
-  std::vector<std::string> globals;
-  int i = 1;
-  while (i < argc && IsGlobalOption(argv[i])) {
-    globals.emplace_back(argv[i]);
-    if (std::strcmp(argv[i], "--json") != 0 && i + 1 < argc) globals.emplace_back(argv[++i]);
-    ++i;
+
+  CommandLine cl;
+  CLI::App app("vlma: visual-lidar map alignment of repeated inspection sessions", "vlma");
+  app.require_subcommand(1);
+  AddRemoteOptions(app, cl.remote);
+
+  std::vector<std::pair<CLI::App*, std::function<int()>>> commands;
+  CLI::App* align = AddAlign(app, cl);
+  commands.emplace_back(align, [&] { return Align(cl, app, *align); });
+
+  CLI::App* evaluate = app.add_subcommand("evaluate", "ATE and map metrics of an alignment against ground truth");
+  DefineEvaluateArgs(*evaluate, cl.evaluate);
+  commands.emplace_back(evaluate, [&] { return EvaluateCommand(cl.evaluate); });
+  CLI::App* plot = app.add_subcommand("plot", "top-down figure of trajectories given in one frame");
+  DefinePlotArgs(*plot, cl.plot);
+  commands.emplace_back(plot, [&] { return PlotCommand(cl.plot); });
+
+  auto remote = [&](const char* name, const char* what) {
+    CLI::App* sub = app.add_subcommand(name, what);
+    AddRemoteOptions(*sub, cl.remote);
+    return sub;
+  };
+  CLI::App* upload = remote("upload", "tar, checksum and upload a session folder (resumable); prints the session id");
+  DefineUploadArgs(*upload, cl.upload);
+  commands.emplace_back(upload, Remote(cl, "upload", cl.upload, CheckUploadArgs, RunUpload));
+  CLI::App* assets = remote("assets", "list the assets");
+  commands.emplace_back(assets, [&] {
+    if (Status st = FinishRemoteOptions(cl.remote); !st.ok()) return Usage("assets", st.message());
+    return RunAssets(cl.remote);
+  });
+  CLI::App* create = remote("create-asset", "create an asset");
+  DefineCreateAssetArgs(*create, cl.create_asset);
+  commands.emplace_back(create, Remote(cl, "create-asset", cl.create_asset, CheckCreateAssetArgs, RunCreateAsset));
+  CLI::App* sessions = remote("sessions", "list the sessions of an asset");
+  DefineSessionsArgs(*sessions, cl.sessions);
+  commands.emplace_back(sessions, Remote(cl, "sessions", cl.sessions, CheckSessionsArgs, RunSessions));
+  CLI::App* jobs = remote("jobs", "list alignment jobs");
+  DefineJobsArgs(*jobs, cl.jobs);
+  commands.emplace_back(jobs, Remote(cl, "jobs", cl.jobs, CheckJobsArgs, RunJobs));
+  CLI::App* history = remote("history", "an asset's sessions over time; with --at: the sessions that saw a point");
+  DefineHistoryArgs(*history, cl.history);
+  commands.emplace_back(history, Remote(cl, "history", cl.history, CheckHistoryArgs, RunHistory));
+  CLI::App* exp = remote("export", "export trajectory|map SESSION_ID: a trajectory (TUM) or a map (PLY)");
+  DefineExportArgs(*exp, cl.export_args);
+  commands.emplace_back(exp, Remote(cl, "export", cl.export_args, CheckExportArgs, RunExport));
+
+  app.footer(kFooter);  // after the subcommands, which would inherit it
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::CallForHelp& e) {
+    return app.exit(e);
+  } catch (const CLI::ParseError& e) {
+    const std::vector<CLI::App*> chosen = app.get_subcommands();
+    if (argc < 2) {
+      std::cerr << app.help();
+      return kExitUsage;
+    }
+    if (chosen.empty()) {
+      for (int i = 1; i < argc; ++i) {
+        const std::string a = argv[i];
+        if (a.empty() || a[0] == '-') continue;
+        if (i > 1 && std::string(argv[i - 1]).rfind("--", 0) == 0 && std::string(argv[i - 1]) != "--json") continue;
+        return Usage("", "unknown command '" + a + "'");
+      }
+    }
+    return Usage(chosen.empty() ? "" : chosen.front()->get_name(), e.what());
   }
-  if (i >= argc || !std::strcmp(argv[i], "-h") || !std::strcmp(argv[i], "--help")) {
-    PrintUsage(i >= argc ? stderr : stdout);
-    return i >= argc ? 2 : 0;
+  for (auto& [sub, run] : commands) {
+    if (!sub->parsed()) continue;
+    const bool offline = sub == evaluate || sub == plot;
+    if (offline && RemoteOptionsGiven(app)) {
+      return Usage(sub->get_name(), "--server/--json/--timeout before '" + sub->get_name() +
+                                        "' are for remote commands; the offline command takes its own options "
+                                        "after its name");
+    }
+    return run();
   }
-  const std::string cmd = argv[i];
-  const bool offline = cmd == "evaluate" || cmd == "plot" || (cmd == "align" && !IsRemoteAlign(argc, argv, i));
-  if (offline) return Offline(cmd, argc, argv, i, !globals.empty());
-  if (!vlma::cli::IsRemoteCommand(cmd)) {
-    std::fprintf(stderr, "vlma: unknown command '%s'\n\n", cmd.c_str());
-    PrintUsage(stderr);
-    return 2;
-  }
-  vlma::cli::GlobalOptions opts;
-  if (vlma::Status st = vlma::cli::ExtractGlobalOptions(globals, opts); !st.ok()) {
-    std::fprintf(stderr, "vlma: %s\n", st.message().c_str());
-    return 2;
-  }
-  std::vector<std::string> args(argv + i + 1, argv + argc);
-  return vlma::cli::RunRemote(cmd, std::move(args), opts);
+  return Usage("", "no command given");
 }

@@ -1,5 +1,7 @@
 #include "client/offline.h"
 
+#include <CLI/CLI.hpp>
+
 #include <unistd.h>
 
 #include <cstdio>
@@ -24,41 +26,6 @@ namespace vlma::cli {
 namespace {
 
 namespace fs = std::filesystem;
-
-/// --key value / --flag parsing with a clear message for anything unknown.
-class Args {
- public:
-  Args(int argc, char** argv, std::vector<std::string> flags, std::vector<std::string> values) {
-    for (int i = 1; i < argc; ++i) {
-      const std::string a = argv[i];
-      if (std::find(flags.begin(), flags.end(), a) != flags.end()) {
-        flags_.insert(a);
-      } else if (std::find(values.begin(), values.end(), a) != values.end()) {
-        if (i + 1 >= argc) {
-          error_ = "missing value after ";
-          error_.append(a);
-          return;
-        }
-        set_[a] = argv[++i];
-      } else {
-        error_ = "unknown option '";
-        error_.append(a).append("'");
-        return;
-      }
-    }
-  }
-  const std::string& error() const { return error_; }
-  bool has(const std::string& k) const { return set_.count(k) > 0 || flags_.count(k) > 0; }
-  std::string get(const std::string& k, const std::string& def = "") const {
-    auto it = set_.find(k);
-    return it == set_.end() ? def : it->second;
-  }
-
- private:
-  std::map<std::string, std::string> set_;
-  std::set<std::string> flags_;
-  std::string error_;
-};
 
 int BadInput(const std::string& msg) {
   std::cerr << "vlma: " << msg << "\n";
@@ -114,59 +81,61 @@ Result<PointCloud> SessionMap(const Session& s, double voxel, const Trajectory* 
 
 }  // namespace
 
-int AlignCommand(int argc, char** argv) {
-  const Args args(argc, argv, {"--no-scancontext", "--no-verify", "--no-lidar-retrieval", "--quiet", "-h", "--help", "--no-map",
-                                "--full-resolution-source", "--no-depth-guess", "--coarse-after-depth-guess"},
-                  {"--reference", "--target", "--out", "--method", "--threads", "--registration-stride", "--scan-voxel"});
-  if (args.has("-h") || args.has("--help")) {
-    std::cout << "usage: vlma align --reference REF --target TGT --out OUT [--method vlma|vlma-rigid|vma|lma|gicp]\n"
-                 "                  [--no-scancontext] [--no-verify] [--no-lidar-retrieval] [--threads N] [--no-map] [--quiet]\n"
-                 "                  [--registration-stride SECONDS] [--full-resolution-source]\n"
-                 "                  [--no-depth-guess] [--coarse-after-depth-guess]\n"
-                 "Writes OUT/aligned_trajectory.tum, relative_trajectory.tum, matches.csv, report.json,\n"
-                 "merged_map.ply, alignment.png. Exit 0 aligned, 3 no_overlap, 2 bad input.\n";
-    return 0;
-  }
-  if (!args.error().empty()) return BadInput(args.error());
-  if (!args.has("--reference") || !args.has("--target") || !args.has("--out")) {
+void DefineOfflineAlignArgs(CLI::App& app, OfflineAlignArgs& a) {
+  const char* g = "Offline align (vlma align --reference REF --target TGT --out OUT)";
+  app.add_option("--target", a.target, "target session folder")->group(g);
+  app.add_option("--out", a.out, "output folder: aligned_trajectory.tum, relative_trajectory.tum, matches.csv, "
+                                 "report.json, merged_map.ply, alignment.png")->group(g);
+  app.add_option("--threads", a.pipeline.num_threads, "worker threads")->group(g);
+  app.add_option("--registration-stride", a.pipeline.registration_stride_s,
+                 "one visual and one lidar candidate registered per S seconds of target time (default 2)")->group(g);
+  app.add_option("--scan-voxel", a.pipeline.scan_voxel, "scan voxel, metres")->group(g);
+  app.add_flag("--quiet", a.quiet, "no progress bar")->group(g);
+  app.add_flag("--no-map", a.no_map, "do not write merged_map.ply")->group(g);
+  app.add_flag("--full-resolution-source", a.full_resolution_source,
+               "fine GICP with the target aggregate at 0.15 m instead of its 0.3 m voxel centroids")->group(g);
+  app.add_flag("--no-depth-guess", a.no_depth_guess, "start GICP from zero translation (the paper's eq. 4.5)")->group(g);
+  app.add_flag("--coarse-after-depth-guess", a.coarse_after_depth_guess,
+               "run the coarse GICP stage even when the depth guess agrees")->group(g);
+}
+
+int AlignCommand(const OfflineAlignArgs& args) {
+  if (args.reference.empty() || args.target.empty() || args.out.empty()) {
     return BadInput("align needs --reference, --target and --out");
   }
-  PipelineOptions o;
-  auto method = ParseMethod(args.get("--method", "vlma"));
+  PipelineOptions o = args.pipeline;
+  auto method = ParseMethod(args.method);
   if (!method.ok()) return BadInput(method.status().message());
   o.method = *method;
-  o.scancontext_filter = !args.has("--no-scancontext");
-  o.geometric_verification = !args.has("--no-verify");
-  o.lidar_retrieval = !args.has("--no-lidar-retrieval");
-  if (args.has("--threads")) o.num_threads = std::atoi(args.get("--threads").c_str());
-  if (args.has("--registration-stride")) o.registration_stride_s = std::atof(args.get("--registration-stride").c_str());
-  o.coarse_registration_source = !args.has("--full-resolution-source");
-  o.depth_guess = !args.has("--no-depth-guess");
-  o.depth_guess_skips_coarse = !args.has("--coarse-after-depth-guess");
-  if (args.has("--scan-voxel")) o.scan_voxel = std::atof(args.get("--scan-voxel").c_str());
+  o.scancontext_filter = !args.no_scancontext;
+  o.geometric_verification = !args.no_verify;
+  o.lidar_retrieval = !args.no_lidar_retrieval;
+  o.coarse_registration_source = !args.full_resolution_source;
+  o.depth_guess = !args.no_depth_guess;
+  o.depth_guess_skips_coarse = !args.coarse_after_depth_guess;
   if (auto st = o.Validate(); !st.ok()) return BadInput(st.message());
 
-  auto ref = Load(args.get("--reference"), "reference");
+  auto ref = Load(args.reference, "reference");
   if (!ref.ok()) return BadInput(ref.status().message());
-  auto tgt = Load(args.get("--target"), "target");
+  auto tgt = Load(args.target, "target");
   if (!tgt.ok()) return BadInput(tgt.status().message());
-  const fs::path out = args.get("--out");
+  const fs::path out = args.out;
   std::error_code ec;
   fs::create_directories(out, ec);
   if (ec) return BadInput("cannot create " + out.string() + ": " + ec.message());
 
-  ProgressBar bar(!args.has("--quiet"));
+  ProgressBar bar(!args.quiet);
   auto r = AlignSessions(*ref, *tgt, o, [&](const std::string& s, double f) { bar(s, f); });
   if (!r.ok()) return BadInput(r.status().ToString());
   bar("done", 1.0);
-  const std::string ref_name = args.get("--reference"), tgt_name = args.get("--target");
+  const std::string ref_name = args.reference, tgt_name = args.target;
   Status st = WriteMatchesCsv(out / "matches.csv", *r);
   if (st.ok()) st = WriteReportJson(out / "report.json", *r, ref_name, tgt_name);
   if (st.ok()) st = WriteRelativeTrajectory(out / "relative_trajectory.tum", *r);
   if (st.ok() && r->status == AlignmentResult::Status::kAligned) st = WriteTum(out / "aligned_trajectory.tum", r->aligned);
   if (!st.ok()) return BadInput(st.ToString());
   PointCloud ref_map, tgt_map;
-  if (!args.has("--no-map")) {
+  if (!args.no_map) {
     auto rm = SessionMap(*ref, 0.2, nullptr);
     if (rm.ok()) ref_map = std::move(rm).value();
     if (r->status == AlignmentResult::Status::kAligned) {
@@ -188,35 +157,34 @@ int AlignCommand(int argc, char** argv) {
   return r->status == AlignmentResult::Status::kAligned ? 0 : 3;
 }
 
-int EvaluateCommand(int argc, char** argv) {
-  const Args args(argc, argv, {"--json", "-h", "--help", "--no-maps"},
-                  {"--reference", "--target", "--alignment", "--voxel", "--reference-trajectory"});
-  if (args.has("-h") || args.has("--help")) {
-    std::cout << "usage: vlma evaluate --reference REF --target TGT --alignment OUT [--voxel 0.05] [--no-maps] [--json]\n"
-                 "                     [--reference-trajectory FILE.tum]\n"
-                 "ATE (rmse, mean, median, max; evo conventions, no extra alignment) of OUT/aligned_trajectory.tum\n"
-                 "against the reference-local truth (both sessions need ground_truth.tum), within 5 m of the\n"
-                 "reference's true path; ASD/AVD at R = 0.2 m (CloudCompare) and point-to-point error of the\n"
-                 "merged maps. Writes OUT/evaluation.json and OUT/ate_errors.csv (error per pose).\n"
-                 "--reference-trajectory: use this TUM file as the reference's estimate instead of its own\n"
-                 "trajectory.tum (e.g. the reference exported in an asset frame by vlma-server), so a target\n"
-                 "aligned into that frame is evaluated against the reference as placed there.\n";
-    return 0;
-  }
-  if (!args.error().empty()) return BadInput(args.error());
-  if (!args.has("--reference") || !args.has("--target") || !args.has("--alignment")) {
-    return BadInput("evaluate needs --reference, --target and --alignment");
-  }
-  auto ref = Load(args.get("--reference"), "reference");
+void DefineEvaluateArgs(CLI::App& app, EvaluateArgs& a) {
+  app.footer(
+      "ATE (rmse, mean, median, max; evo conventions, no extra alignment) of OUT/aligned_trajectory.tum\n"
+      "against the reference-local truth (both sessions need ground_truth.tum), within 5 m of the\n"
+      "reference's true path; ASD/AVD at R = 0.2 m (CloudCompare) and point-to-point error of the\n"
+      "merged maps. Writes OUT/evaluation.json and OUT/ate_errors.csv (error per pose).");
+  app.add_option("--reference", a.reference, "reference session folder")->required();
+  app.add_option("--target", a.target, "target session folder")->required();
+  app.add_option("--alignment", a.alignment, "the output folder of vlma align")->required();
+  app.add_option("--voxel", a.voxel_m, "map voxel, metres (default 0.05)")->check(CLI::PositiveNumber);
+  app.add_option("--reference-trajectory", a.reference_trajectory,
+                 "use this TUM file as the reference's estimate instead of its own trajectory.tum (e.g. the "
+                 "reference exported in an asset frame by vlma-server)");
+  app.add_flag("--no-maps", a.no_maps, "skip the map metrics");
+  app.add_flag("--json", a.json, "print evaluation.json on stdout");
+}
+
+int EvaluateCommand(const EvaluateArgs& args) {
+  auto ref = Load(args.reference, "reference");
   if (!ref.ok()) return BadInput(ref.status().message());
-  auto tgt = Load(args.get("--target"), "target");
+  auto tgt = Load(args.target, "target");
   if (!tgt.ok()) return BadInput(tgt.status().message());
-  if (args.has("--reference-trajectory")) {
-    auto placed = ReadTum(args.get("--reference-trajectory"));
+  if (!args.reference_trajectory.empty()) {
+    auto placed = ReadTum(args.reference_trajectory);
     if (!placed.ok()) return BadInput(placed.status().message());
     ref->trajectory = std::move(placed).value();
   }
-  const fs::path dir = args.get("--alignment");
+  const fs::path dir = args.alignment;
   auto aligned = ReadTum(dir / "aligned_trajectory.tum");
   if (!aligned.ok()) return BadInput(aligned.status().message() + " (was the alignment successful?)");
   std::ostringstream json;
@@ -249,8 +217,8 @@ int EvaluateCommand(int argc, char** argv) {
   } else {
     std::printf("ATE: skipped (no ground_truth.tum in both sessions)\n");
   }
-  if (!args.has("--no-maps")) {
-    const double voxel = std::atof(args.get("--voxel", "0.05").c_str());
+  if (!args.no_maps) {
+    const double voxel = args.voxel_m;
     auto rm = SessionMap(*ref, voxel, nullptr);
     auto tm = SessionMap(*tgt, voxel, &aligned.value());
     if (!rm.ok() || !tm.ok()) return BadInput("cannot build maps: " + (rm.ok() ? tm.status() : rm.status()).message());
@@ -273,7 +241,7 @@ int EvaluateCommand(int argc, char** argv) {
   json << "}\n";
   std::ofstream f(dir / "evaluation.json");
   f << json.str();
-  if (args.has("--json")) std::cout << json.str();
+  if (args.json) std::cout << json.str();
   return 0;
 }
 
@@ -281,36 +249,24 @@ int EvaluateCommand(int argc, char** argv) {
 
 namespace vlma::cli {
 
-int PlotCommand(int argc, char** argv) {
-  const char* usage =
-      "usage: vlma plot --out FIGURE.png [--map MAP.ply] [--title TEXT] [LABEL=]TRAJECTORY.tum ...\n"
-      "Top-down figure of trajectories given in one frame (e.g. an asset's sessions exported with\n"
-      "`vlma export trajectory ID --frame asset`), over an optional map.\n";
-  fs::path out;
-  std::string map_file, title = "top-down view";
+void DefinePlotArgs(CLI::App& app, PlotArgs& a) {
+  app.add_option("--out", a.out, "figure file (PNG)")->required();
+  app.add_option("--map", a.map, "a map (PLY/PCD) drawn below the trajectories");
+  app.add_option("--title", a.title, "figure title");
+  app.add_option("TRAJECTORY", a.trajectories, "[LABEL=]FILE.tum, all in one frame")->required();
+}
+
+int PlotCommand(const PlotArgs& args) {
+  const fs::path out = args.out;
+  const std::string map_file = args.map, title = args.title;
   std::vector<LabelledTrajectory> trajectories;
-  for (int i = 1; i < argc; ++i) {
-    const std::string a = argv[i];
-    if (a == "-h" || a == "--help") {
-      std::cout << usage;
-      return 0;
-    }
-    if (a == "--out" || a == "--map" || a == "--title") {
-      if (i + 1 >= argc) return BadInput("missing value after " + a);
-      const std::string v = argv[++i];
-      if (a == "--out") out = v;
-      else if (a == "--map") map_file = v;
-      else title = v;
-      continue;
-    }
-    if (a.rfind("--", 0) == 0) return BadInput("unknown option '" + a + "'");
+  for (const std::string& a : args.trajectories) {
     const size_t eq = a.find('=');
     const std::string file = eq == std::string::npos ? a : a.substr(eq + 1);
     auto t = ReadTum(file);
     if (!t.ok()) return BadInput(t.status().message());
     trajectories.push_back({eq == std::string::npos ? fs::path(file).stem().string() : a.substr(0, eq), std::move(t).value()});
   }
-  if (out.empty() || trajectories.empty()) return BadInput(std::string("plot needs --out and at least one trajectory\n") + usage);
   std::optional<PointCloud> map;
   if (!map_file.empty()) {
     auto m = ReadPointCloud(map_file);

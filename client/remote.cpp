@@ -35,35 +35,6 @@ constexpr int kExitServer = 4;
 constexpr std::size_t kChunkBytes = 1 << 20;  // upload chunks: at most 1 MiB
 constexpr int kMaxRetries = 6;                // per chunk, backoff 0.5, 1, 2, 4, 8, 8 s
 
-constexpr const char* kRemoteUsage = R"(Remote commands (talk to a vlma-server over gRPC):
-  upload SESSION_DIR --asset NAME [--name SESSION_NAME]
-            tar, checksum and upload a session folder; prints the new session id.
-            Re-running an interrupted upload resumes it.
-  align SESSION_ID [--method vlma|vlma-rigid|vma|lma|gicp] [--reference ID,...]
-            [--no-wait] [--no-scancontext] [--no-verify] [--no-lidar-retrieval]
-            queue an alignment job and follow it to the end (--no-wait: print the job)
-  assets    list the assets
-  create-asset NAME [--display-name TEXT] [--description TEXT]
-  sessions --asset NAME
-  jobs [--session ID]
-  history --asset NAME [--at X,Y,Z [--radius R] [--max-sessions N]]
-            the asset's sessions over time; with --at: the sessions whose cameras saw the
-            point (asset frame, metres; --radius default 5 m)
-  export trajectory SESSION_ID [--frame asset|session|session:ID] --out FILE|-  (TUM)
-  export map SESSION_ID [--frame asset|session|session:ID] --out FILE.ply [--voxel V]
-
-Global options (before or after the command):
-  --server ADDR   vlma-server gRPC address; default $VLMA_SERVER, else 127.0.0.1:50051
-  --json          print the response as protobuf JSON, one object, instead of text
-                  (align: the Alignment when the job succeeded, else the Job)
-  --timeout S     deadline of single calls in seconds (default 30)
-
-`vlma align SESSION_ID` is the remote command, `vlma align --reference ...` the offline one.
-
-Exit codes: 0 ok; 2 bad input or usage, including requests the server rejects as
-invalid (INVALID_ARGUMENT, NOT_FOUND, ALREADY_EXISTS, FAILED_PRECONDITION, OUT_OF_RANGE);
-3 no_overlap (align); 4 server unreachable or server-side error.
-)";
 
 const char* CodeName(grpc::StatusCode c) {
   static const char* kNames[] = {"OK", "CANCELLED", "UNKNOWN", "INVALID_ARGUMENT", "DEADLINE_EXCEEDED",
@@ -105,7 +76,7 @@ std::string Seconds(double s) { return FormatFixed(s, s < 10 ? 1 : 0) + " s"; }
 /// One channel to the server and the calls over it.
 class Remote {
  public:
-  explicit Remote(GlobalOptions opts) : opts_(std::move(opts)) {
+  explicit Remote(RemoteOptions opts) : opts_(std::move(opts)) {
     grpc::ChannelArguments args;
     args.SetMaxReceiveMessageSize(-1);  // trajectories and alignments can exceed 4 MB
     // Reconnect soon after the server comes back (gRPC's default backoff grows to 120 s),
@@ -117,7 +88,7 @@ class Remote {
     stub_ = v1::AlignmentService::NewStub(channel_);
   }
   Stub& stub() { return *stub_; }
-  const GlobalOptions& opts() const { return opts_; }
+  const RemoteOptions& opts() const { return opts_; }
 
   template <class Req, class Resp>
   grpc::Status Call(Method<Req, Resp> method, const Req& req, Resp* resp, double timeout_s = 0) {
@@ -145,7 +116,7 @@ class Remote {
   }
 
  private:
-  GlobalOptions opts_;
+  RemoteOptions opts_;
   std::shared_ptr<grpc::Channel> channel_;
   std::unique_ptr<Stub> stub_;
 };
@@ -222,54 +193,7 @@ Status WriteFileAtomic(const std::string& path, const std::string& bytes) {
 // ------------------------------------------------------------------------------------
 // Listing commands
 
-int AssetsCommand(Remote& r, const std::vector<std::string>& args);
-int CreateAssetCommand(Remote& r, const std::vector<std::string>& args);
-int SessionsCommand(Remote& r, const std::vector<std::string>& args);
-int JobsCommand(Remote& r, const std::vector<std::string>& args);
-int HistoryCommand(Remote& r, const std::vector<std::string>& args);
-int ExportCommand(Remote& r, const std::vector<std::string>& args);
-int UploadCommand(Remote& r, const std::vector<std::string>& args);
-int AlignRemoteCommand(Remote& r, const std::vector<std::string>& args);
-
-struct CommandSpec {
-  const char* name;
-  const char* usage;
-  int (*run)(Remote&, const std::vector<std::string>&);
-};
-
-const CommandSpec kCommands[] = {
-    {"upload", "vlma upload SESSION_DIR --asset NAME [--name SESSION_NAME]", UploadCommand},
-    {"align",
-     "vlma align SESSION_ID [--method vlma|vlma-rigid|vma|lma|gicp] [--reference ID,...] [--no-wait]\n"
-     "           [--no-scancontext] [--no-verify] [--no-lidar-retrieval]",
-     AlignRemoteCommand},
-    {"assets", "vlma assets", AssetsCommand},
-    {"create-asset", "vlma create-asset NAME [--display-name TEXT] [--description TEXT]", CreateAssetCommand},
-    {"sessions", "vlma sessions --asset NAME", SessionsCommand},
-    {"jobs", "vlma jobs [--session ID]", JobsCommand},
-    {"history", "vlma history --asset NAME [--at X,Y,Z [--radius R] [--max-sessions N]]", HistoryCommand},
-    {"export",
-     "vlma export trajectory SESSION_ID [--frame asset|session|session:ID] --out FILE|-\n"
-     "       vlma export map SESSION_ID [--frame asset|session|session:ID] --out FILE.ply [--voxel V]",
-     ExportCommand},
-};
-
-const CommandSpec* FindCommand(const std::string& name) {
-  for (const CommandSpec& c : kCommands) {
-    if (name == c.name) return &c;
-  }
-  return nullptr;
-}
-
-/// A usage error of command `name`: message, usage line, exit 2.
-int BadUsage(const std::string& name, const Status& st) {
-  const CommandSpec* c = FindCommand(name);
-  std::cerr << "vlma " << name << ": " << st.message() << "\nusage: " << (c ? c->usage : "") << "\n";
-  return kExitUsage;
-}
-
-int AssetsCommand(Remote& r, const std::vector<std::string>& args) {
-  if (Status st = ParseNoArgs(args); !st.ok()) return BadUsage("assets", st);
+int AssetsCommand(Remote& r) {
   v1::ListAssetsResponse all;
   if (grpc::Status s = ListAll(r, &Stub::ListAssets, v1::ListAssetsRequest(), &all); !s.ok()) {
     return r.Report("ListAssets", s);
@@ -283,9 +207,7 @@ int AssetsCommand(Remote& r, const std::vector<std::string>& args) {
   return PrintTable(t, "no assets (create one: vlma create-asset NAME)");
 }
 
-int CreateAssetCommand(Remote& r, const std::vector<std::string>& args) {
-  auto a = ParseCreateAssetArgs(args);
-  if (!a.ok()) return BadUsage("create-asset", a.status());
+int CreateAssetCommand(Remote& r, const CreateAssetArgs* a) {
   v1::CreateAssetRequest req;
   req.set_name(a->name);
   req.set_display_name(a->display_name);
@@ -297,9 +219,7 @@ int CreateAssetCommand(Remote& r, const std::vector<std::string>& args) {
   return kExitOk;
 }
 
-int SessionsCommand(Remote& r, const std::vector<std::string>& args) {
-  auto a = ParseSessionsArgs(args);
-  if (!a.ok()) return BadUsage("sessions", a.status());
+int SessionsCommand(Remote& r, const SessionsArgs* a) {
   v1::ListSessionsRequest req;
   req.set_asset(a->asset);
   v1::ListSessionsResponse all;
@@ -324,9 +244,7 @@ std::string JobDuration(const v1::Job& j) {
   return FormatDuration(end - TsSeconds(j.start_time()));
 }
 
-int JobsCommand(Remote& r, const std::vector<std::string>& args) {
-  auto a = ParseJobsArgs(args);
-  if (!a.ok()) return BadUsage("jobs", a.status());
+int JobsCommand(Remote& r, const JobsArgs* a) {
   v1::ListJobsRequest req;
   req.set_session_id(a->session_id);
   v1::ListJobsResponse all;
@@ -392,9 +310,7 @@ int HistoryTable(Remote& r, const HistoryArgs& a) {
   return PrintTable(t, "asset " + a.asset + " has no sessions");
 }
 
-int HistoryCommand(Remote& r, const std::vector<std::string>& args) {
-  auto a = ParseHistoryArgs(args);
-  if (!a.ok()) return BadUsage("history", a.status());
+int HistoryCommand(Remote& r, const HistoryArgs* a) {
   return a->at ? ObservationsTable(r, *a) : HistoryTable(r, *a);
 }
 
@@ -475,9 +391,7 @@ int ExportMap(Remote& r, const ExportArgs& a) {
   return kExitOk;
 }
 
-int ExportCommand(Remote& r, const std::vector<std::string>& args) {
-  auto a = ParseExportArgs(args);
-  if (!a.ok()) return BadUsage("export", a.status());
+int ExportCommand(Remote& r, const ExportArgs* a) {
   return a->what == "map" ? ExportMap(r, *a) : ExportTrajectory(r, *a);
 }
 
@@ -694,10 +608,8 @@ int Uploader::Run() {
   return PrintResult();
 }
 
-int UploadCommand(Remote& r, const std::vector<std::string>& args) {
-  auto a = ParseUploadArgs(args);
-  if (!a.ok()) return BadUsage("upload", a.status());
-  return Uploader(r, std::move(a).value()).Run();
+int UploadCommand(Remote& r, const UploadArgs* a) {
+  return Uploader(r, *a).Run();
 }
 
 // ------------------------------------------------------------------------------------
@@ -795,9 +707,7 @@ int ReportJobEnd(Remote& r, const v1::Job& job) {
   return rc == kExitOk ? kExitServer : rc;
 }
 
-int AlignRemoteCommand(Remote& r, const std::vector<std::string>& args) {
-  auto a = ParseAlignArgs(args);
-  if (!a.ok()) return BadUsage("align", a.status());
+int AlignRemoteCommand(Remote& r, const AlignArgs* a) {
   v1::AlignSessionRequest req;
   req.set_session_id(a->session_id);
   req.set_method(a->method);
@@ -819,22 +729,37 @@ int AlignRemoteCommand(Remote& r, const std::vector<std::string>& args) {
 
 }  // namespace
 
-const char* RemoteUsage() { return kRemoteUsage; }
-
-bool IsRemoteCommand(const std::string& name) { return FindCommand(name) != nullptr; }
-
-int RunRemote(const std::string& name, std::vector<std::string> args, GlobalOptions globals) {
-  const CommandSpec* c = FindCommand(name);
-  if (!c) return Fail("unknown command '" + name + "'", kExitUsage);
-  if (std::find(args.begin(), args.end(), "--help") != args.end() ||
-      std::find(args.begin(), args.end(), "-h") != args.end()) {
-    std::cout << "usage: " << c->usage << "\n\n" << kRemoteUsage;
-    return kExitOk;
-  }
-  if (Status st = ExtractGlobalOptions(args, globals); !st.ok()) return BadUsage(name, st);
-  if (globals.server.empty()) globals.server = DefaultServer();
-  Remote remote(std::move(globals));
-  return c->run(remote, args);
+int RunAssets(const RemoteOptions& opts) {
+  Remote r(opts);
+  return AssetsCommand(r);
+}
+int RunCreateAsset(const RemoteOptions& opts, const CreateAssetArgs& a) {
+  Remote r(opts);
+  return CreateAssetCommand(r, &a);
+}
+int RunSessions(const RemoteOptions& opts, const SessionsArgs& a) {
+  Remote r(opts);
+  return SessionsCommand(r, &a);
+}
+int RunJobs(const RemoteOptions& opts, const JobsArgs& a) {
+  Remote r(opts);
+  return JobsCommand(r, &a);
+}
+int RunHistory(const RemoteOptions& opts, const HistoryArgs& a) {
+  Remote r(opts);
+  return HistoryCommand(r, &a);
+}
+int RunExport(const RemoteOptions& opts, const ExportArgs& a) {
+  Remote r(opts);
+  return ExportCommand(r, &a);
+}
+int RunUpload(const RemoteOptions& opts, const UploadArgs& a) {
+  Remote r(opts);
+  return UploadCommand(r, &a);
+}
+int RunAlignRemote(const RemoteOptions& opts, const AlignArgs& a) {
+  Remote r(opts);
+  return AlignRemoteCommand(r, &a);
 }
 
 }  // namespace vlma::cli

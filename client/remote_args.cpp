@@ -1,25 +1,20 @@
 #include "client/remote_args.h"
 
+#include <CLI/CLI.hpp>
 #include <algorithm>
 #include <cctype>
 #include <charconv>
 #include <cmath>
 #include <cstdlib>
 #include <filesystem>
+#include <set>
 #include <sstream>
 
 namespace vlma::cli {
 namespace {
 
-bool Take(std::vector<std::string>& args, std::size_t i, std::string* value, Status* st) {
-  if (i + 1 >= args.size()) {
-    *st = InvalidArgument("missing value after " + args[i]);
-    return false;
-  }
-  *value = args[i + 1];
-  args.erase(args.begin() + static_cast<std::ptrdiff_t>(i), args.begin() + static_cast<std::ptrdiff_t>(i) + 2);
-  return true;
-}
+/// Group name of the shared remote options (RemoteOptionsGiven finds them by it).
+constexpr const char* kRemoteGroup = "Remote options";
 
 std::vector<std::string> Split(const std::string& text, char sep) {
   std::vector<std::string> parts;
@@ -39,11 +34,6 @@ Result<std::vector<std::int64_t>> ParseIdList(const std::string& text, const std
   return ids;
 }
 
-Status NeedOption(const CommandLine& cl, const std::string& key, const std::string& meta) {
-  if (!cl.has(key) || cl.get(key).empty()) return InvalidArgument("missing " + key + " " + meta);
-  return Status::Ok();
-}
-
 std::string DirName(const std::string& dir) {
   std::filesystem::path p = std::filesystem::path(dir).lexically_normal();
   if (p.filename().empty()) p = p.parent_path();
@@ -54,6 +44,20 @@ std::string DirName(const std::string& dir) {
   return p.filename().string();
 }
 
+void AddAssetOption(CLI::App& app, std::string& asset) {
+  app.add_option("--asset", asset, "asset name ([a-z0-9._-], 1-64 characters)")->required();
+}
+
+template <class A>
+Result<A> ParseWith(const std::vector<std::string>& args, void (*define)(CLI::App&, A&), Status (*check)(A&)) {
+  CLI::App app;
+  A a;
+  define(app, a);
+  VLMA_RETURN_IF_ERROR(ParseCommandLine(app, args));
+  VLMA_RETURN_IF_ERROR(check(a));
+  return a;
+}
+
 }  // namespace
 
 std::string DefaultServer() {
@@ -61,58 +65,38 @@ std::string DefaultServer() {
   return env && *env ? env : "127.0.0.1:50051";
 }
 
-Status ExtractGlobalOptions(std::vector<std::string>& args, GlobalOptions& opts) {
-  Status st;
-  for (std::size_t i = 0; i < args.size();) {
-    std::string value;
-    if (args[i] == "--json") {
-      opts.json = true;
-      args.erase(args.begin() + static_cast<std::ptrdiff_t>(i));
-    } else if (args[i] == "--server") {
-      if (!Take(args, i, &value, &st)) return st;
-      if (value.empty()) return InvalidArgument("--server needs an address (host:port)");
-      opts.server = value;
-      opts.server_given = true;
-    } else if (args[i] == "--timeout") {
-      if (!Take(args, i, &value, &st)) return st;
-      VLMA_ASSIGN_OR_RETURN(opts.timeout_s, ParseNumber(value, "--timeout"));
-      if (opts.timeout_s <= 0) return InvalidArgument("--timeout must be > 0 seconds, got " + value);
-    } else {
-      ++i;
-    }
+void AddRemoteOptions(CLI::App& app, RemoteOptions& opts) {
+  app.add_option("--server", opts.server, "vlma-server gRPC address; default $VLMA_SERVER, else 127.0.0.1:50051")
+      ->group(kRemoteGroup);
+  app.add_flag("--json", opts.json, "print the response as protobuf JSON, one object, instead of text")
+      ->group(kRemoteGroup);
+  app.add_option("--timeout", opts.timeout_s, "deadline of single calls in seconds (default 30)")->group(kRemoteGroup);
+}
+
+bool RemoteOptionsGiven(const CLI::App& app) {
+  for (const CLI::Option* o : app.get_options()) {
+    if (o->get_group() == kRemoteGroup && o->count() > 0) return true;
   }
+  return false;
+}
+
+Status FinishRemoteOptions(RemoteOptions& opts) {
+  if (!std::isfinite(opts.timeout_s) || opts.timeout_s <= 0) {
+    return InvalidArgument("--timeout must be > 0 seconds, got " + std::to_string(opts.timeout_s));
+  }
+  if (opts.server.empty()) opts.server = DefaultServer();
   return Status::Ok();
 }
 
-CommandLine::CommandLine(const std::vector<std::string>& args, const std::set<std::string>& flags,
-                         const std::set<std::string>& values) {
-  for (std::size_t i = 0; i < args.size(); ++i) {
-    const std::string& a = args[i];
-    if (flags.count(a)) {
-      flags_.insert(a);
-    } else if (values.count(a)) {
-      if (i + 1 >= args.size()) {
-        status_ = InvalidArgument("missing value after " + a);
-        return;
-      }
-      values_[a] = args[++i];
-    } else if (a.size() > 1 && a[0] == '-') {
-      status_ = InvalidArgument("unknown option '" + a + "'");
-      return;
-    } else {
-      positional_.push_back(a);
-    }
+Status ParseCommandLine(CLI::App& app, std::vector<std::string> args) {
+  std::reverse(args.begin(), args.end());  // CLI11 takes the vector last argument first
+  try {
+    app.parse(args);
+  } catch (const CLI::CallForHelp&) {
+    return InvalidArgument("--help");
+  } catch (const CLI::ParseError& e) {
+    return InvalidArgument(e.what());
   }
-}
-
-std::string CommandLine::get(const std::string& key, const std::string& fallback) const {
-  auto it = values_.find(key);
-  return it == values_.end() ? fallback : it->second;
-}
-
-Status CommandLine::ExpectPositional(const std::vector<std::string>& names) const {
-  if (positional_.size() < names.size()) return InvalidArgument("missing " + names[positional_.size()]);
-  if (positional_.size() > names.size()) return InvalidArgument("unexpected argument '" + positional_[names.size()] + "'");
   return Status::Ok();
 }
 
@@ -166,120 +150,149 @@ Status ValidateFrame(const std::string& frame) {
   return InvalidArgument("--frame must be asset, session or session:ID, got '" + frame + "'");
 }
 
-Result<UploadArgs> ParseUploadArgs(const std::vector<std::string>& args) {
-  const CommandLine cl(args, {}, {"--asset", "--name"});
-  VLMA_RETURN_IF_ERROR(cl.status());
-  VLMA_RETURN_IF_ERROR(cl.ExpectPositional({"SESSION_DIR"}));
-  VLMA_RETURN_IF_ERROR(NeedOption(cl, "--asset", "NAME"));
-  VLMA_RETURN_IF_ERROR(ValidateAssetName(cl.get("--asset")));
-  UploadArgs a{cl.positional()[0], cl.get("--asset"), cl.get("--name")};
-  if (a.session_name.empty()) a.session_name = DirName(a.dir);
-  if (a.session_name.empty()) return InvalidArgument("cannot derive a session name from '" + a.dir + "'; pass --name");
-  return a;
+// --- upload ------------------------------------------------------------------------------
+
+void DefineUploadArgs(CLI::App& app, UploadArgs& a) {
+  app.add_option("SESSION_DIR", a.dir, "session folder")->required();
+  AddAssetOption(app, a.asset);
+  app.add_option("--name", a.session_name, "session name (default: the folder's name)");
 }
 
-Result<AlignArgs> ParseAlignArgs(const std::vector<std::string>& args) {
-  const CommandLine cl(args, {"--no-wait", "--no-scancontext", "--no-verify", "--no-lidar-retrieval"},
-                       {"--method", "--reference"});
-  VLMA_RETURN_IF_ERROR(cl.status());
-  VLMA_RETURN_IF_ERROR(cl.ExpectPositional({"SESSION_ID"}));
-  AlignArgs a;
-  VLMA_ASSIGN_OR_RETURN(a.session_id, ParseId(cl.positional()[0], "SESSION_ID"));
-  a.method = cl.get("--method");
+Status CheckUploadArgs(UploadArgs& a) {
+  VLMA_RETURN_IF_ERROR(ValidateAssetName(a.asset));
+  if (a.session_name.empty()) a.session_name = DirName(a.dir);
+  if (a.session_name.empty()) return InvalidArgument("cannot derive a session name from '" + a.dir + "'; pass --name");
+  return Status::Ok();
+}
+
+// --- align -------------------------------------------------------------------------------
+
+void DefineAlignArgs(CLI::App& app, AlignArgs& a) {
+  app.add_flag("--no-wait", a.no_wait, "queue the job and print it instead of following it");
+}
+
+Status CheckAlignArgs(AlignArgs& a) {
+  VLMA_ASSIGN_OR_RETURN(a.session_id, ParseId(a.session, "SESSION_ID"));
   static const std::set<std::string> kMethods = {"", "vlma", "vlma-rigid", "vma", "lma", "gicp"};
   if (!kMethods.count(a.method)) {
     return InvalidArgument("--method must be vlma, vlma-rigid, vma, lma or gicp, got '" + a.method + "'");
   }
-  if (cl.has("--reference")) {
-    VLMA_ASSIGN_OR_RETURN(a.references, ParseIdList(cl.get("--reference"), "--reference"));
+  if (!a.reference_list.empty()) {
+    VLMA_ASSIGN_OR_RETURN(a.references, ParseIdList(a.reference_list, "--reference"));
   }
-  a.no_wait = cl.has("--no-wait");
-  a.no_scancontext = cl.has("--no-scancontext");
-  a.no_verify = cl.has("--no-verify");
-  a.no_lidar_retrieval = cl.has("--no-lidar-retrieval");
-  return a;
+  return Status::Ok();
 }
 
-Result<SessionsArgs> ParseSessionsArgs(const std::vector<std::string>& args) {
-  const CommandLine cl(args, {}, {"--asset"});
-  VLMA_RETURN_IF_ERROR(cl.status());
-  VLMA_RETURN_IF_ERROR(cl.ExpectPositional({}));
-  VLMA_RETURN_IF_ERROR(NeedOption(cl, "--asset", "NAME"));
-  VLMA_RETURN_IF_ERROR(ValidateAssetName(cl.get("--asset")));
-  return SessionsArgs{cl.get("--asset")};
+namespace {
+/// The remote align alone (tests): SESSION_ID and the options it shares with offline align.
+void DefineRemoteAlignOnly(CLI::App& app, AlignArgs& a) {
+  app.add_option("SESSION_ID", a.session)->required();
+  app.add_option("--method", a.method);
+  app.add_option("--reference", a.reference_list);
+  app.add_flag("--no-scancontext", a.no_scancontext);
+  app.add_flag("--no-verify", a.no_verify);
+  app.add_flag("--no-lidar-retrieval", a.no_lidar_retrieval);
+  DefineAlignArgs(app, a);
+}
+}  // namespace
+
+// --- listings ------------------------------------------------------------------------------
+
+void DefineSessionsArgs(CLI::App& app, SessionsArgs& a) { AddAssetOption(app, a.asset); }
+
+Status CheckSessionsArgs(SessionsArgs& a) { return ValidateAssetName(a.asset); }
+
+void DefineJobsArgs(CLI::App& app, JobsArgs& a) {
+  app.add_option_function<std::string>(
+      "--session",
+      [&a](const std::string& v) {
+        auto id = ParseId(v, "--session");
+        if (!id.ok()) throw CLI::ValidationError(id.status().message());
+        a.session_id = *id;
+      },
+      "only the jobs of this session");
 }
 
-Result<JobsArgs> ParseJobsArgs(const std::vector<std::string>& args) {
-  const CommandLine cl(args, {}, {"--session"});
-  VLMA_RETURN_IF_ERROR(cl.status());
-  VLMA_RETURN_IF_ERROR(cl.ExpectPositional({}));
-  JobsArgs a;
-  if (cl.has("--session")) {
-    VLMA_ASSIGN_OR_RETURN(a.session_id, ParseId(cl.get("--session"), "--session"));
-  }
-  return a;
+Status CheckJobsArgs(JobsArgs&) { return Status::Ok(); }
+
+void DefineHistoryArgs(CLI::App& app, HistoryArgs& a) {
+  AddAssetOption(app, a.asset);
+  app.add_option_function<std::string>(
+      "--at", [&a](const std::string& v) { a.at_text = v, a.at_given = true; },
+      "X,Y,Z in the asset frame, metres: the sessions whose cameras saw the point");
+  app.add_option_function<double>(
+      "--radius", [&a](const double& v) { a.radius_m = v, a.radius_given = true; }, "metres around --at (default 5)");
+  app.add_option("--max-sessions", a.max_sessions, "at most this many sessions (with --at)");
 }
 
-Result<HistoryArgs> ParseHistoryArgs(const std::vector<std::string>& args) {
-  const CommandLine cl(args, {}, {"--asset", "--at", "--radius", "--max-sessions"});
-  VLMA_RETURN_IF_ERROR(cl.status());
-  VLMA_RETURN_IF_ERROR(cl.ExpectPositional({}));
-  VLMA_RETURN_IF_ERROR(NeedOption(cl, "--asset", "NAME"));
-  VLMA_RETURN_IF_ERROR(ValidateAssetName(cl.get("--asset")));
-  HistoryArgs a;
-  a.asset = cl.get("--asset");
-  if (cl.has("--at")) {
-    VLMA_ASSIGN_OR_RETURN(a.at, ParsePoint(cl.get("--at")));
+Status CheckHistoryArgs(HistoryArgs& a) {
+  VLMA_RETURN_IF_ERROR(ValidateAssetName(a.asset));
+  if (a.at_given || a.radius_given || a.max_sessions != 0) {
+    if (!a.at_given) return InvalidArgument("--radius and --max-sessions only apply with --at X,Y,Z");
+    VLMA_ASSIGN_OR_RETURN(a.at, ParsePoint(a.at_text));
   }
-  if ((cl.has("--radius") || cl.has("--max-sessions")) && !a.at) {
-    return InvalidArgument("--radius and --max-sessions only apply with --at X,Y,Z");
+  if (a.radius_m <= 0 || !std::isfinite(a.radius_m)) {
+    return InvalidArgument("--radius must be > 0 metres, got " + std::to_string(a.radius_m));
   }
-  if (cl.has("--radius")) {
-    VLMA_ASSIGN_OR_RETURN(a.radius_m, ParseNumber(cl.get("--radius"), "--radius"));
-    if (a.radius_m <= 0) return InvalidArgument("--radius must be > 0 metres, got " + cl.get("--radius"));
-  }
-  if (cl.has("--max-sessions")) {
-    VLMA_ASSIGN_OR_RETURN(const std::int64_t n, ParseId(cl.get("--max-sessions"), "--max-sessions"));
-    a.max_sessions = static_cast<int>(std::min<std::int64_t>(n, 1 << 30));
-  }
-  return a;
+  if (a.max_sessions < 0) return InvalidArgument("--max-sessions must be > 0, got " + std::to_string(a.max_sessions));
+  return Status::Ok();
 }
 
-Result<ExportArgs> ParseExportArgs(const std::vector<std::string>& args) {
-  const CommandLine cl(args, {}, {"--frame", "--out", "--voxel"});
-  VLMA_RETURN_IF_ERROR(cl.status());
-  if (cl.positional().empty() || (cl.positional()[0] != "trajectory" && cl.positional()[0] != "map")) {
-    return InvalidArgument("export needs 'trajectory' or 'map' first");
-  }
-  VLMA_RETURN_IF_ERROR(cl.ExpectPositional({"trajectory|map", "SESSION_ID"}));
-  ExportArgs a;
-  a.what = cl.positional()[0];
-  VLMA_ASSIGN_OR_RETURN(a.session_id, ParseId(cl.positional()[1], "SESSION_ID"));
-  a.frame = cl.get("--frame", "asset");
+void DefineExportArgs(CLI::App& app, ExportArgs& a) {
+  app.add_option("WHAT", a.what, "trajectory (TUM) or map (binary PLY)")->required();
+  app.add_option("SESSION_ID", a.session_id, "session id")->required();
+  app.add_option("--frame", a.frame, "asset | session | session:ID (default asset)");
+  app.add_option("--out", a.out, "output file; '-' prints a trajectory")->required();
+  app.add_option_function<double>(
+      "--voxel", [&a](const double& v) { a.voxel_m = v, a.voxel_given = true; }, "map voxel, metres");
+}
+
+Status CheckExportArgs(ExportArgs& a) {
+  if (a.what != "trajectory" && a.what != "map") return InvalidArgument("export needs 'trajectory' or 'map' first");
+  if (a.session_id <= 0) return InvalidArgument("SESSION_ID must be a positive integer id");
   VLMA_RETURN_IF_ERROR(ValidateFrame(a.frame));
-  VLMA_RETURN_IF_ERROR(NeedOption(cl, "--out", "FILE"));
-  a.out = cl.get("--out");
+  if (a.frame.empty()) a.frame = "asset";
   if (a.what == "map" && a.out == "-") return InvalidArgument("export map writes binary PLY: --out needs a file name");
-  if (cl.has("--voxel")) {
+  if (a.voxel_given) {
     if (a.what != "map") return InvalidArgument("--voxel only applies to export map");
-    VLMA_ASSIGN_OR_RETURN(a.voxel_m, ParseNumber(cl.get("--voxel"), "--voxel"));
-    if (a.voxel_m <= 0) return InvalidArgument("--voxel must be > 0 metres, got " + cl.get("--voxel"));
+    if (!(a.voxel_m > 0)) return InvalidArgument("--voxel must be > 0 metres, got " + std::to_string(a.voxel_m));
   }
-  return a;
+  return Status::Ok();
 }
 
+void DefineCreateAssetArgs(CLI::App& app, CreateAssetArgs& a) {
+  app.add_option("NAME", a.name, "asset name ([a-z0-9._-], 1-64 characters)")->required();
+  app.add_option("--display-name", a.display_name, "a human name");
+  app.add_option("--description", a.description, "free text");
+}
+
+Status CheckCreateAssetArgs(CreateAssetArgs& a) { return ValidateAssetName(a.name); }
+
+// --- test entry points ------------------------------------------------------------------
+
+Result<UploadArgs> ParseUploadArgs(const std::vector<std::string>& args) {
+  return ParseWith(args, DefineUploadArgs, CheckUploadArgs);
+}
+Result<AlignArgs> ParseAlignArgs(const std::vector<std::string>& args) {
+  return ParseWith(args, DefineRemoteAlignOnly, CheckAlignArgs);
+}
+Result<SessionsArgs> ParseSessionsArgs(const std::vector<std::string>& args) {
+  return ParseWith(args, DefineSessionsArgs, CheckSessionsArgs);
+}
+Result<JobsArgs> ParseJobsArgs(const std::vector<std::string>& args) {
+  return ParseWith(args, DefineJobsArgs, CheckJobsArgs);
+}
+Result<HistoryArgs> ParseHistoryArgs(const std::vector<std::string>& args) {
+  return ParseWith(args, DefineHistoryArgs, CheckHistoryArgs);
+}
+Result<ExportArgs> ParseExportArgs(const std::vector<std::string>& args) {
+  return ParseWith(args, DefineExportArgs, CheckExportArgs);
+}
 Result<CreateAssetArgs> ParseCreateAssetArgs(const std::vector<std::string>& args) {
-  const CommandLine cl(args, {}, {"--display-name", "--description"});
-  VLMA_RETURN_IF_ERROR(cl.status());
-  VLMA_RETURN_IF_ERROR(cl.ExpectPositional({"NAME"}));
-  VLMA_RETURN_IF_ERROR(ValidateAssetName(cl.positional()[0]));
-  return CreateAssetArgs{cl.positional()[0], cl.get("--display-name"), cl.get("--description")};
+  return ParseWith(args, DefineCreateAssetArgs, CheckCreateAssetArgs);
 }
-
-Status ParseNoArgs(const std::vector<std::string>& args) {
-  const CommandLine cl(args, {}, {});
-  VLMA_RETURN_IF_ERROR(cl.status());
-  return cl.ExpectPositional({});
+Result<RemoteOptions> ParseRemoteOptions(const std::vector<std::string>& args) {
+  return ParseWith(args, AddRemoteOptions, FinishRemoteOptions);
 }
 
 }  // namespace vlma::cli

@@ -1,51 +1,45 @@
 #pragma once
-/// Command lines of the `vlma` remote commands, parsed into plain structs without touching
-/// the network (so usage errors exit 2 before any connection). Pure; thread-compatible.
+/// Command lines of the `vlma` remote commands on CLI11, parsed into plain structs without
+/// touching the network (so usage errors exit 2 before any connection).
+///
+/// Each command has a Define*Args (adds its positionals and options to a CLI11 subcommand,
+/// bound to the struct) and a Check*Args (what CLI11 cannot say: ids, names, frames, option
+/// combinations; INVALID_ARGUMENT naming the flag). The options every remote command shares
+/// live in RemoteOptions and are added by AddRemoteOptions, to the subcommand and to the
+/// main app (so `vlma --server H assets` and `vlma assets --server H` both work): a new
+/// shared option is one field and one line there.
+/// Parse*Args run a whole command line (without the command name) through the same
+/// definitions, for tests. Pure; thread-compatible.
 
 #include <cstdint>
-#include <map>
 #include <optional>
-#include <set>
 #include <string>
 #include <vector>
 
 #include "core/status.h"
 
+namespace CLI {
+class App;
+}
+
 namespace vlma::cli {
 
-/// Options valid before the command (and, for remote commands, anywhere after it).
-struct GlobalOptions {
-  std::string server;     ///< host:port or unix:/path
+/// Options common to every remote command (before or after the command's name).
+struct RemoteOptions {
+  std::string server;     ///< host:port or unix:/path; empty until FinishRemoteOptions
   bool json = false;      ///< protobuf JSON of the response on stdout
-  double timeout_s = 30;  ///< deadline of unary calls
-  bool server_given = false;  ///< --server was on the command line
+  double timeout_s = 30;  ///< deadline of unary calls, seconds (> 0)
 };
+
+/// Adds --server ADDR, --json and --timeout S to `app`, bound to `opts`.
+void AddRemoteOptions(CLI::App& app, RemoteOptions& opts);
+/// True when any option AddRemoteOptions added to `app` was given.
+bool RemoteOptionsGiven(const CLI::App& app);
+/// Validates after parsing and fills defaults: server = DefaultServer() when not given.
+Status FinishRemoteOptions(RemoteOptions& opts);
 
 /// Default server address: $VLMA_SERVER, else 127.0.0.1:50051.
 std::string DefaultServer();
-
-/// Removes --server ADDR, --json and --timeout S from `args` into `opts`.
-/// Errors: a missing or bad value (INVALID_ARGUMENT).
-Status ExtractGlobalOptions(std::vector<std::string>& args, GlobalOptions& opts);
-
-/// Positional arguments plus "--flag" / "--key value" options from fixed lists.
-class CommandLine {
- public:
-  CommandLine(const std::vector<std::string>& args, const std::set<std::string>& flags,
-              const std::set<std::string>& values);
-  const Status& status() const { return status_; }
-  bool has(const std::string& key) const { return values_.count(key) > 0 || flags_.count(key) > 0; }
-  std::string get(const std::string& key, const std::string& fallback = "") const;
-  const std::vector<std::string>& positional() const { return positional_; }
-  /// The positional arguments must be exactly `names` (for the message).
-  Status ExpectPositional(const std::vector<std::string>& names) const;
-
- private:
-  std::map<std::string, std::string> values_;
-  std::set<std::string> flags_;
-  std::vector<std::string> positional_;
-  Status status_;
-};
 
 struct Point3 {
   double x = 0, y = 0, z = 0;
@@ -66,9 +60,11 @@ struct UploadArgs {
   std::string dir, asset, session_name;  ///< session_name: the directory's name if not given
 };
 struct AlignArgs {
+  std::string session;  ///< as typed; session_id once checked
   std::int64_t session_id = 0;
   std::string method;
   bool no_wait = false;
+  std::string reference_list;  ///< "ID,ID" as typed
   std::vector<std::int64_t> references;
   bool no_scancontext = false, no_verify = false, no_lidar_retrieval = false;
 };
@@ -80,8 +76,11 @@ struct JobsArgs {
 };
 struct HistoryArgs {
   std::string asset;
+  std::string at_text;  ///< --at as typed
+  bool at_given = false;
   std::optional<Point3> at;
   double radius_m = 5.0;
+  bool radius_given = false;
   int max_sessions = 0;
 };
 struct ExportArgs {
@@ -90,10 +89,32 @@ struct ExportArgs {
   std::string frame = "asset";
   std::string out;
   double voxel_m = 0;  ///< map only; 0: server default
+  bool voxel_given = false;
 };
 struct CreateAssetArgs {
   std::string name, display_name, description;
 };
+
+void DefineUploadArgs(CLI::App& app, UploadArgs& a);
+Status CheckUploadArgs(UploadArgs& a);
+/// The remote align's own options (SESSION_ID is added by the caller, which shares the
+/// `align` command with the offline form).
+void DefineAlignArgs(CLI::App& app, AlignArgs& a);
+Status CheckAlignArgs(AlignArgs& a);
+void DefineSessionsArgs(CLI::App& app, SessionsArgs& a);
+Status CheckSessionsArgs(SessionsArgs& a);
+void DefineJobsArgs(CLI::App& app, JobsArgs& a);
+Status CheckJobsArgs(JobsArgs& a);
+void DefineHistoryArgs(CLI::App& app, HistoryArgs& a);
+Status CheckHistoryArgs(HistoryArgs& a);
+void DefineExportArgs(CLI::App& app, ExportArgs& a);
+Status CheckExportArgs(ExportArgs& a);
+void DefineCreateAssetArgs(CLI::App& app, CreateAssetArgs& a);
+Status CheckCreateAssetArgs(CreateAssetArgs& a);
+
+/// Runs `args` (no program or command name) through `app`; CLI11's parse errors become
+/// INVALID_ARGUMENT with its message (which names the flag). --help is INVALID_ARGUMENT too.
+Status ParseCommandLine(CLI::App& app, std::vector<std::string> args);
 
 Result<UploadArgs> ParseUploadArgs(const std::vector<std::string>& args);
 Result<AlignArgs> ParseAlignArgs(const std::vector<std::string>& args);
@@ -102,7 +123,7 @@ Result<JobsArgs> ParseJobsArgs(const std::vector<std::string>& args);
 Result<HistoryArgs> ParseHistoryArgs(const std::vector<std::string>& args);
 Result<ExportArgs> ParseExportArgs(const std::vector<std::string>& args);
 Result<CreateAssetArgs> ParseCreateAssetArgs(const std::vector<std::string>& args);
-/// `assets` takes no arguments.
-Status ParseNoArgs(const std::vector<std::string>& args);
+/// Any remote command's shared options among `args` (e.g. {"--json", "--timeout", "5"}).
+Result<RemoteOptions> ParseRemoteOptions(const std::vector<std::string>& args);
 
 }  // namespace vlma::cli

@@ -12,6 +12,7 @@ PACKAGES=(
   golang-github-gogo-googleapis-dev  # only for google/api/{annotations,http}.proto
   libcpp-httplib-dev                 # REST/HTTP server of vlma-server (server/)
   zlib1g-dev curl python3
+  libcli11-dev                       # command lines of vlma and vlma-sim (subcommands, --help)
   libyaml-cpp-dev                    # YAML of ROS camera_info, Kalibr, metadata.yaml, rosbag2
 )
 

@@ -5,4 +5,5 @@ target_link_libraries(vlma_sim PUBLIC vlma_io vlma_core PRIVATE OpenMP::OpenMP_C
 # The renderer's hot loops: allow the compiler to vectorise floating point freely is NOT
 # enabled (determinism across builds matters more than the last 10 %).
 add_executable(vlma-sim main.cpp)
-target_link_libraries(vlma-sim PRIVATE vlma_sim)
+find_package(CLI11 CONFIG REQUIRED)
+target_link_libraries(vlma-sim PRIVATE vlma_sim CLI11::CLI11)

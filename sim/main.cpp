@@ -1,6 +1,7 @@
 // vlma-sim: simulated multi-session inspection data with exact ground truth.
 #include <unistd.h>
 
+#include <CLI/CLI.hpp>
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
@@ -14,38 +15,77 @@ namespace {
 
 using vlma::sim::SimOptions;
 
-constexpr const char* kUsage = R"(usage: vlma-sim --scene lab|bridge --seed N --sessions K --out DIR [options]
-
-Writes DIR/session_0 .. session_{K-1} (session format + ground_truth.tum) and DIR/scenario.json.
-  --duration S         seconds per session (default 60)
-  --speed V            walking speed, m/s (default 1.25)
-  --route LIST         per-session route modes, comma separated: same|reverse|shifted|partial
-                       (session 0 walks the base route; the last mode repeats; default same)
-  --drift P            SLAM drift, percent of distance travelled (default 1)
-  --offset A[-B]       world-frame offset range in metres (default 10-100), any yaw
-  --changes none|some|many   scene changes between sessions (default some)
-  --texture normal|low       low = mostly bare concrete (default normal)
-  --lidar-dropout F    fraction of lidar returns lost (default 0)
-  --darkness F         underexposed shaded regions / soffit, 0..0.95 (default 0)
-  --foreign            the last session is of a different structure (no overlap)
-  --chain              longer structure; session k overlaps only k-1 and k+1
-  --width W --height H --focal F   camera (default 640 480 400)
-  --distortion         radial-tangential lens distortion
-  --camera-rate HZ     (default 10)     --lidar-rate HZ (default 10)
-  --image-format jpg|png (default jpg)  --scan-format bin|pcd|ply (default bin)
-  --no-images          lidar-only sessions
-  --quiet              no progress output
-)";
-
 int Fail(const std::string& msg) {
   std::cerr << "vlma-sim: " << msg << "\n";
   return 2;
 }
 
-bool ParseDouble(const std::string& s, double* v) {
-  char* end = nullptr;
-  *v = std::strtod(s.c_str(), &end);
-  return end && *end == '\0' && !s.empty();
+/// "A-B" or "A" (metres).
+bool ParseOffset(const std::string& v, SimOptions& o) {
+  const auto dash = v.find('-', 1);
+  try {
+    std::size_t used = 0;
+    if (dash == std::string::npos) {
+      o.offset_min = o.offset_max = std::stod(v, &used);
+      return used == v.size();
+    }
+    const std::string lo = v.substr(0, dash), hi = v.substr(dash + 1);
+    o.offset_min = std::stod(lo, &used);
+    if (used != lo.size()) return false;
+    o.offset_max = std::stod(hi, &used);
+    return used == hi.size();
+  } catch (const std::exception&) {
+    return false;
+  }
+}
+
+void DefineOptions(CLI::App& app, SimOptions& o, bool& quiet) {
+  static const std::map<std::string, vlma::sim::SceneKind> kScenes = {{"lab", vlma::sim::SceneKind::kLab},
+                                                                        {"bridge", vlma::sim::SceneKind::kBridge}};
+  static const std::map<std::string, vlma::sim::ChangeLevel> kChanges = {
+      {"none", vlma::sim::ChangeLevel::kNone}, {"some", vlma::sim::ChangeLevel::kSome}, {"many", vlma::sim::ChangeLevel::kMany}};
+  static const std::map<std::string, vlma::sim::TextureLevel> kTextures = {{"normal", vlma::sim::TextureLevel::kNormal},
+                                                                            {"low", vlma::sim::TextureLevel::kLow}};
+  app.add_option("--scene", o.scene, "lab | bridge")->required()->transform(CLI::CheckedTransformer(kScenes));
+  app.add_option("--seed", o.seed, "scene and route seed (default 1)");
+  app.add_option("--sessions", o.sessions, "number of sessions (default 2)");
+  app.add_option("--out", o.out, "output folder: session_0 .. session_{K-1}, scenario.json")->required();
+  app.add_option("--duration", o.duration, "seconds per session (default 60)");
+  app.add_option("--speed", o.speed, "walking speed, m/s (default 1.25)");
+  app.add_option_function<std::string>(
+      "--route",
+      [&o](const std::string& v) {
+        auto r = vlma::sim::ParseRoutes(v);
+        if (!r.ok()) throw CLI::ValidationError("--route", r.status().message());
+        o.routes = *r;
+      },
+      "per-session route modes, comma separated: same|reverse|shifted|partial (session 0 walks the base route; "
+      "the last mode repeats; default same)");
+  app.add_option("--drift", o.drift_percent, "SLAM drift, percent of distance travelled (default 1)");
+  app.add_option_function<std::string>(
+      "--offset",
+      [&o](const std::string& v) {
+        if (!ParseOffset(v, o)) throw CLI::ValidationError("--offset", "expected MIN-MAX or one number (metres), got '" + v + "'");
+      },
+      "world-frame offset range A[-B] in metres (default 10-100), any yaw");
+  app.add_option("--changes", o.changes, "scene changes between sessions: none | some | many (default some)")
+      ->transform(CLI::CheckedTransformer(kChanges));
+  app.add_option("--texture", o.texture, "normal | low: mostly bare concrete (default normal)")
+      ->transform(CLI::CheckedTransformer(kTextures));
+  app.add_option("--lidar-dropout", o.lidar_dropout, "fraction of lidar returns lost (default 0)");
+  app.add_option("--darkness", o.darkness, "underexposed shaded regions / soffit, 0..0.95 (default 0)");
+  app.add_flag("--foreign", o.foreign, "the last session is of a different structure (no overlap)");
+  app.add_flag("--chain", o.chain, "longer structure; session k overlaps only k-1 and k+1");
+  app.add_option("--width", o.width, "camera width, px (default 640)");
+  app.add_option("--height", o.height, "camera height, px (default 480)");
+  app.add_option("--focal", o.focal, "camera focal length, px (default 400)");
+  app.add_flag("--distortion", o.distortion, "radial-tangential lens distortion");
+  app.add_option("--camera-rate", o.camera_rate, "Hz (default 10)");
+  app.add_option("--lidar-rate", o.lidar_rate, "Hz (default 10)");
+  app.add_option("--image-format", o.image_format, "jpg | png (default jpg)");
+  app.add_option("--scan-format", o.scan_format, "bin | pcd | ply (default bin)");
+  app.add_flag_callback("--no-images", [&o] { o.write_images = false; }, "lidar-only sessions");
+  app.add_flag("--quiet", quiet, "no progress output");
 }
 
 }  // namespace
@@ -53,98 +93,17 @@ bool ParseDouble(const std::string& s, double* v) {
 int main(int argc, char** argv) {
   SimOptions o;
   bool quiet = false;
-  bool have_scene = false;
-  for (int i = 1; i < argc; ++i) {
-    const std::string a = argv[i];
-    auto value = [&](std::string* v) {
-      if (i + 1 >= argc) return false;
-      *v = argv[++i];
-      return true;
-    };
-    std::string v;
-    double d = 0;
-    if (a == "-h" || a == "--help") {
-      std::cout << kUsage;
-      return 0;
-    } else if (a == "--foreign") {
-      o.foreign = true;
-    } else if (a == "--chain") {
-      o.chain = true;
-    } else if (a == "--distortion") {
-      o.distortion = true;
-    } else if (a == "--no-images") {
-      o.write_images = false;
-    } else if (a == "--quiet") {
-      quiet = true;
-    } else if (!value(&v)) {
-      return Fail("unknown option or missing value: " + a + "\n" + kUsage);
-    } else if (a == "--scene") {
-      if (v == "lab") o.scene = vlma::sim::SceneKind::kLab;
-      else if (v == "bridge") o.scene = vlma::sim::SceneKind::kBridge;
-      else return Fail("--scene must be lab or bridge, got '" + v + "'");
-      have_scene = true;
-    } else if (a == "--out") {
-      o.out = v;
-    } else if (a == "--route") {
-      auto r = vlma::sim::ParseRoutes(v);
-      if (!r.ok()) return Fail(r.status().message());
-      o.routes = *r;
-    } else if (a == "--changes") {
-      if (v == "none") o.changes = vlma::sim::ChangeLevel::kNone;
-      else if (v == "some") o.changes = vlma::sim::ChangeLevel::kSome;
-      else if (v == "many") o.changes = vlma::sim::ChangeLevel::kMany;
-      else return Fail("--changes must be none, some or many");
-    } else if (a == "--texture") {
-      if (v == "normal") o.texture = vlma::sim::TextureLevel::kNormal;
-      else if (v == "low") o.texture = vlma::sim::TextureLevel::kLow;
-      else return Fail("--texture must be normal or low");
-    } else if (a == "--image-format") {
-      o.image_format = v;
-    } else if (a == "--scan-format") {
-      o.scan_format = v;
-    } else if (a == "--offset") {
-      const auto dash = v.find('-', 1);
-      double lo = 0, hi = 0;
-      if (dash == std::string::npos) {
-        if (!ParseDouble(v, &lo)) return Fail("--offset: not a number '" + v + "'");
-        hi = lo;
-      } else if (!ParseDouble(v.substr(0, dash), &lo) || !ParseDouble(v.substr(dash + 1), &hi)) {
-        return Fail("--offset: expected MIN-MAX, got '" + v + "'");
-      }
-      o.offset_min = lo;
-      o.offset_max = hi;
-    } else if (!ParseDouble(v, &d)) {
-      return Fail(a + ": not a number '" + v + "'");
-    } else if (a == "--seed") {
-      if (d < 0) return Fail("--seed must be >= 0");
-      o.seed = static_cast<std::uint64_t>(d);
-    } else if (a == "--sessions") {
-      o.sessions = static_cast<int>(d);
-    } else if (a == "--duration") {
-      o.duration = d;
-    } else if (a == "--speed") {
-      o.speed = d;
-    } else if (a == "--drift") {
-      o.drift_percent = d;
-    } else if (a == "--lidar-dropout") {
-      o.lidar_dropout = d;
-    } else if (a == "--darkness") {
-      o.darkness = d;
-    } else if (a == "--width") {
-      o.width = static_cast<int>(d);
-    } else if (a == "--height") {
-      o.height = static_cast<int>(d);
-    } else if (a == "--focal") {
-      o.focal = d;
-    } else if (a == "--camera-rate") {
-      o.camera_rate = d;
-    } else if (a == "--lidar-rate") {
-      o.lidar_rate = d;
-    } else {
-      return Fail("unknown option " + a + "\n" + kUsage);
-    }
+  CLI::App app("vlma-sim: simulated multi-session inspection data with exact ground truth. Writes "
+               "DIR/session_0 .. session_{K-1} (session format + ground_truth.tum) and DIR/scenario.json.",
+               "vlma-sim");
+  DefineOptions(app, o, quiet);
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::CallForHelp& e) {
+    return app.exit(e);
+  } catch (const CLI::ParseError& e) {
+    return Fail(std::string(e.what()) + "\nRun `vlma-sim --help` for the options.");
   }
-  if (!have_scene) return Fail("--scene is required\n" + std::string(kUsage));
   const bool tty = isatty(STDERR_FILENO) != 0;
   const auto start = std::chrono::steady_clock::now();
   auto progress = [&](int session, double f) {

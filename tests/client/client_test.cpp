@@ -355,11 +355,11 @@ TEST(RemoteArgs, MissingAsset) {
   for (const Args& a : {Args{}, Args{"--at", "1,2,3"}}) {
     auto r = ParseHistoryArgs(a);
     ASSERT_FALSE(r.ok());
-    EXPECT_EQ(r.status().message(), "missing --asset NAME");
+    EXPECT_EQ(r.status().message(), "--asset is required");
   }
-  EXPECT_EQ(ParseSessionsArgs({}).status().message(), "missing --asset NAME");
-  EXPECT_EQ(ParseUploadArgs({"dir"}).status().message(), "missing --asset NAME");
-  EXPECT_EQ(ParseUploadArgs({"--asset", "a"}).status().message(), "missing SESSION_DIR");
+  EXPECT_EQ(ParseSessionsArgs({}).status().message(), "--asset is required");
+  EXPECT_EQ(ParseUploadArgs({"dir"}).status().message(), "--asset is required");
+  EXPECT_EQ(ParseUploadArgs({"--asset", "a"}).status().message(), "SESSION_DIR is required");
   EXPECT_NE(ParseSessionsArgs({"--asset", "Bad Name"}).status().message().find("bad asset name"), std::string::npos);
 }
 
@@ -381,7 +381,7 @@ TEST(RemoteArgs, AlignExportJobs) {
   EXPECT_FALSE(ParseAlignArgs({"x"}).ok());
   EXPECT_FALSE(ParseAlignArgs({"0"}).ok());
   EXPECT_FALSE(ParseAlignArgs({"1", "--method", "magic"}).ok());
-  EXPECT_EQ(ParseAlignArgs({"1", "--bogus"}).status().message(), "unknown option '--bogus'");
+  EXPECT_EQ(ParseAlignArgs({"1", "--bogus"}).status().message(), "The following argument was not expected: --bogus");
 
   auto e = ParseExportArgs({"trajectory", "7", "--frame", "session:3", "--out", "t.tum"});
   ASSERT_TRUE(e.ok()) << e.status().ToString();
@@ -397,7 +397,6 @@ TEST(RemoteArgs, AlignExportJobs) {
   EXPECT_EQ(ParseJobsArgs({}).value().session_id, 0);
   EXPECT_EQ(ParseJobsArgs({"--session", "5"}).value().session_id, 5);
   EXPECT_FALSE(ParseJobsArgs({"--session", "-5"}).ok());
-  EXPECT_FALSE(ParseNoArgs({"extra"}).ok());
 }
 
 TEST(RemoteArgs, AssetNames) {
@@ -407,18 +406,31 @@ TEST(RemoteArgs, AssetNames) {
   }
 }
 
-TEST(RemoteArgs, GlobalOptionsAnywhere) {
-  GlobalOptions g;
-  std::vector<std::string> args = {"--asset", "b", "--json", "--server", "h:1", "--timeout", "5"};
-  ASSERT_TRUE(ExtractGlobalOptions(args, g).ok());
-  EXPECT_EQ(args, (std::vector<std::string>{"--asset", "b"}));
-  EXPECT_TRUE(g.json);
-  EXPECT_EQ(g.server, "h:1");
-  EXPECT_DOUBLE_EQ(g.timeout_s, 5);
-  std::vector<std::string> bad = {"--timeout", "-1"};
-  EXPECT_FALSE(ExtractGlobalOptions(bad, g).ok());
-  std::vector<std::string> missing = {"--server"};
-  EXPECT_EQ(ExtractGlobalOptions(missing, g).message(), "missing value after --server");
+TEST(RemoteArgs, RemoteOptions) {
+  auto g = ParseRemoteOptions({"--json", "--server", "h:1", "--timeout", "5"});
+  ASSERT_TRUE(g.ok()) << g.status().ToString();
+  EXPECT_TRUE(g->json);
+  EXPECT_EQ(g->server, "h:1");
+  EXPECT_DOUBLE_EQ(g->timeout_s, 5);
+  EXPECT_FALSE(ParseRemoteOptions({"--timeout", "-1"}).ok());
+  EXPECT_FALSE(ParseRemoteOptions({"--timeout", "0"}).ok());
+  EXPECT_EQ(ParseRemoteOptions({"--timeout", "abc"}).status().message(), "Could not convert: --timeout = abc");
+  EXPECT_EQ(ParseRemoteOptions({"--server"}).status().message(), "--server: 1 required TEXT missing");
+  auto d = ParseRemoteOptions({});
+  ASSERT_TRUE(d.ok());
+  EXPECT_FALSE(d->server.empty());  // $VLMA_SERVER or 127.0.0.1:50051
+}
+
+TEST(RemoteArgs, ParseErrorsNameTheFlag) {
+  EXPECT_EQ(ParseJobsArgs({"--session"}).status().message(), "--session: 1 required TEXT missing");
+  EXPECT_NE(ParseJobsArgs({"--session", "x"}).status().message().find("--session must be a positive integer id"),
+            std::string::npos);
+  EXPECT_EQ(ParseHistoryArgs({"--asset", "a", "--at", "1,2,3", "--radius", "far"}).status().message(),
+            "Could not convert: --radius = far");
+  EXPECT_EQ(ParseCreateAssetArgs({"a", "b"}).status().message(), "The following argument was not expected: b");
+  EXPECT_EQ(ParseExportArgs({"map", "7", "--out", "m.ply", "--voxel", "-1"}).status().message(),
+            "--voxel must be > 0 metres, got -1.000000");
+  EXPECT_EQ(ParseExportArgs({"map", "x", "--out", "m.ply"}).status().message(), "Could not convert: SESSION_ID = x");
 }
 
 // --- formatting -----------------------------------------------------------------------
@@ -492,13 +504,35 @@ TEST(VlmaBinary, UsageErrorsExit2) {
   EXPECT_NE(r.output.find("--at expects X,Y,Z"), std::string::npos) << r.output;
   r = RunVlma("sessions");
   EXPECT_EQ(r.code, 2);
-  EXPECT_NE(r.output.find("missing --asset NAME"), std::string::npos) << r.output;
-  EXPECT_NE(r.output.find("usage: vlma sessions --asset NAME"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("vlma sessions: --asset is required"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("vlma sessions --help"), std::string::npos) << r.output;
   r = RunVlma("upload /tmp");
   EXPECT_EQ(r.code, 2);
-  EXPECT_NE(r.output.find("missing --asset"), std::string::npos) << r.output;
-  EXPECT_EQ(RunVlma("frobnicate").code, 2);
+  EXPECT_NE(r.output.find("--asset is required"), std::string::npos) << r.output;
+  r = RunVlma("frobnicate");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.output.find("frobnicate"), std::string::npos) << r.output;
   EXPECT_EQ(RunVlma("align 12 --timeout 0").code, 2);
+  EXPECT_EQ(RunVlma("").code, 2);
+  // The offline and remote forms of align refuse each other's options, naming them.
+  r = RunVlma("align 12 --target t");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.output.find("--target is an option of the offline align"), std::string::npos) << r.output;
+  r = RunVlma("align --reference a --target b --out c --no-wait");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.output.find("are for the remote align"), std::string::npos) << r.output;
+  r = RunVlma("--json evaluate --reference a --target b --alignment c");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.output.find("are for remote commands"), std::string::npos) << r.output;
+  r = RunVlma("align --reference a --threads two");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.output.find("--threads"), std::string::npos) << r.output;
+  r = RunVlma("evaluate --reference a --target b");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.output.find("--alignment is required"), std::string::npos) << r.output;
+  r = RunVlma("plot --out f.png --bogus x.tum");
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.output.find("--bogus"), std::string::npos) << r.output;
 }
 
 TEST(VlmaBinary, HelpListsOfflineAndRemoteCommands) {
@@ -508,7 +542,16 @@ TEST(VlmaBinary, HelpListsOfflineAndRemoteCommands) {
   for (const char* word : {"evaluate", "upload", "history", "export map", "create-asset", "VLMA_SERVER", "Exit codes"}) {
     EXPECT_NE(r.output.find(word), std::string::npos) << word;
   }
-  EXPECT_EQ(RunVlma("jobs --help").code, 0);
+  for (const char* cmd : {"jobs", "align", "evaluate", "plot", "upload", "export", "history"}) {
+    const RunResult h = RunVlma(std::string(cmd) + " --help");
+    EXPECT_EQ(h.code, 0) << cmd;
+    EXPECT_NE(h.output.find("--"), std::string::npos) << cmd << ": " << h.output;
+  }
+  const RunResult a = RunVlma("align --help");
+  for (const char* flag : {"--reference", "--target", "--out", "--no-wait", "--server", "--registration-stride",
+                           "--full-resolution-source", "--no-depth-guess", "--coarse-after-depth-guess"}) {
+    EXPECT_NE(a.output.find(flag), std::string::npos) << flag;
+  }
 }
 
 TEST(VlmaBinary, UnreachableServerExits4) {
