@@ -14,6 +14,11 @@ set(CMAKE_ARCHIVE_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/lib)
 
 option(VLMA_WERROR "Treat warnings as errors" ON)
 option(VLMA_BUILD_TESTS "Build the test suite" ON)
+option(VLMA_FUZZ "Build the libFuzzer targets of fuzz/ (clang; every source with ASan + UBSan)" OFF)
+if(VLMA_FUZZ)
+  add_compile_options(-fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer -g)
+  add_link_options(-fsanitize=address,undefined)
+endif()
 
 # Project-wide warnings; third-party headers come in as SYSTEM includes.
 add_compile_options(-Wall -Wextra -Wpedantic -Wshadow=local -Wnon-virtual-dtor)
@@ -26,7 +31,7 @@ find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs features2d calib3d)
 
 # Every module lives in its own folder with its own CMakeLists.txt.
-foreach(module core io sim align storage proto server client bench)
+foreach(module core io sim align storage proto server client bench fuzz)
   if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${module}/CMakeLists.txt)
     add_subdirectory(${module})
   endif()

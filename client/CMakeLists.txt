@@ -17,6 +17,7 @@ else()
   set(VLMA_CLIENT_TAR_SOURCES ${PROJECT_SOURCE_DIR}/server/tar.cpp)
 endif()
 add_library(vlma_client_util STATIC
+  bag_commands.cpp
   checksums.cpp
   format.cpp
   progress.cpp
@@ -24,7 +25,7 @@ add_library(vlma_client_util STATIC
   upload_archive.cpp
   ${VLMA_CLIENT_TAR_SOURCES})
 target_include_directories(vlma_client_util PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(vlma_client_util PUBLIC vlma_core CLI11::CLI11 PRIVATE OpenSSL::Crypto ZLIB::ZLIB)
+target_link_libraries(vlma_client_util PUBLIC vlma_bag vlma_core CLI11::CLI11 PRIVATE OpenSSL::Crypto ZLIB::ZLIB)
 if(TARGET vlma_tar)
   target_link_libraries(vlma_client_util PUBLIC vlma_tar)
 endif()

@@ -9,6 +9,7 @@
 #include <string>
 #include <vector>
 
+#include "client/bag_commands.h"
 #include "client/offline.h"
 #include "client/remote.h"
 
@@ -20,10 +21,11 @@ using vlma::Status;
 constexpr int kExitUsage = 2;
 
 constexpr const char* kFooter = R"(
-Offline commands take session folders and need no server. Remote commands talk to a
+From a bag: `vlma inspect BAG` suggests the `vlma import bag BAG --out DIR ...` command line;
+`vlma upload BAG --asset NAME` converts it on the fly. Offline commands need no server. Remote commands talk to a
 vlma-server over gRPC; their options --server, --json and --timeout go before or after
 the command's name:
-  upload SESSION_DIR --asset NAME [--name SESSION_NAME]     (resumable, progress bar)
+  upload SESSION_DIR|BAG --asset NAME [--name SESSION_NAME] [import flags]   (resumable)
   align SESSION_ID [--method M] [--reference ID,...] [--no-wait]
   assets | create-asset NAME | sessions --asset NAME | jobs [--session ID]
   history --asset NAME [--at X,Y,Z [--radius R] [--max-sessions N]]
@@ -46,6 +48,8 @@ struct CommandLine {
   AlignArgs align;
   EvaluateArgs evaluate;
   PlotArgs plot;
+  InspectArgs inspect;
+  ImportBagArgs import_bag;
   UploadArgs upload;
   CreateAssetArgs create_asset;
   SessionsArgs sessions;
@@ -138,6 +142,16 @@ int main(int argc, char** argv) {
   DefinePlotArgs(*plot, cl.plot);
   commands.emplace_back(plot, [&] { return PlotCommand(cl.plot); });
 
+  CLI::App* inspect = app.add_subcommand("inspect", "topics, types, counts, rates, time span and tf frames of a bag, and "
+                                                   "the vlma import command for it");
+  DefineInspectArgs(*inspect, cl.inspect);
+  commands.emplace_back(inspect, [&] { return InspectCommand(cl.inspect); });
+  CLI::App* import = app.add_subcommand("import", "import recordings into a session folder");
+  import->require_subcommand(1);
+  CLI::App* import_bag = import->add_subcommand("bag", "ROS 1 / ROS 2 bags (.bag, .mcap, .db3) -> a session folder");
+  DefineImportBagArgs(*import_bag, cl.import_bag);
+  commands.emplace_back(import_bag, [&] { return ImportBagCommand(cl.import_bag); });
+
   auto remote = [&](const char* name, const char* what) {
     CLI::App* sub = app.add_subcommand(name, what);
     AddRemoteOptions(*sub, cl.remote);
@@ -190,7 +204,7 @@ int main(int argc, char** argv) {
   }
   for (auto& [sub, run] : commands) {
     if (!sub->parsed()) continue;
-    const bool offline = sub == evaluate || sub == plot;
+    const bool offline = sub == evaluate || sub == plot || sub == inspect || sub == import_bag;
     if (offline && RemoteOptionsGiven(app)) {
       return Usage(sub->get_name(), "--server/--json/--timeout before '" + sub->get_name() +
                                         "' are for remote commands; the offline command takes its own options "

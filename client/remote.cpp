@@ -13,6 +13,7 @@
 #include <optional>
 #include <thread>
 
+#include "client/bag_commands.h"
 #include "client/checksums.h"
 #include "client/format.h"
 #include "client/progress.h"
@@ -417,6 +418,8 @@ class Uploader {
   Remote& r_;
   UploadArgs args_;
   bool tty_;
+  ArchiveSource source_;        // the folder's tar, or the bag converted on the fly
+  bag::ImportSummary summary_;  // of a bag
   ArchiveDigest digest_;
   grpc::Status send_error_;  // the UploadChunk failure that stopped a send pass
   int stalls_ = 0;
@@ -432,11 +435,17 @@ void Uploader::Note(const std::string& message) {
 }
 
 int Uploader::Prepare() {
-  if (Status st = CheckSessionFolder(args_.dir); !st.ok()) return Fail(st.message(), kExitUsage);
-  TransferProgress p("checksum", EstimateArchiveBytes(args_.dir), 0, tty_);
-  auto digest = DigestArchive(args_.dir, [&p](std::uint64_t done) { p.Update(done); });
+  if (args_.bag) {
+    source_ = BagArchiveSource({args_.dir}, args_.import, &summary_);
+  } else {
+    if (Status st = CheckSessionFolder(args_.dir); !st.ok()) return Fail(st.message(), kExitUsage);
+    source_ = FolderArchiveSource(args_.dir);
+  }
+  TransferProgress p(args_.bag ? "convert" : "checksum", source_.estimate, 0, tty_);
+  auto digest = DigestArchive(source_, [&p](std::uint64_t done) { p.Update(done); });
   p.Finish();
   if (!digest.ok()) return Fail(digest.status().message(), kExitUsage);
+  if (args_.bag) std::cerr << summary_.ToString();
   digest_ = *digest;
   return kExitOk;
 }
@@ -508,7 +517,7 @@ int Uploader::Send() {
   sent_ = offset;
   TransferProgress p("upload", digest_.bytes, offset, tty_);
   progress_ = &p;
-  const Status st = SendArchive(args_.dir, digest_.bytes, offset, chunk,
+  const Status st = SendArchive(source_, digest_.bytes, offset, chunk,
                                 [this](std::uint64_t at, std::span<const char> data) { return SendOne(at, data); });
   progress_ = nullptr;
   if (st.ok()) {

@@ -1,5 +1,7 @@
 #include "client/remote_args.h"
 
+#include "client/bag_commands.h"
+
 #include <CLI/CLI.hpp>
 #include <algorithm>
 #include <cctype>
@@ -152,14 +154,26 @@ Status ValidateFrame(const std::string& frame) {
 
 // --- upload ------------------------------------------------------------------------------
 
+constexpr const char* kUploadBagGroup = "Bag import (vlma upload BAG: converted on the fly)";
+
 void DefineUploadArgs(CLI::App& app, UploadArgs& a) {
-  app.add_option("SESSION_DIR", a.dir, "session folder")->required();
+  app.add_option("SESSION_DIR", a.dir, "session folder, or a bag (.bag, .mcap, .db3, rosbag2 folder)")->required();
   AddAssetOption(app, a.asset);
-  app.add_option("--name", a.session_name, "session name (default: the folder's name)");
+  app.add_option("--name", a.session_name, "session name (default: the folder's or bag's name)");
+  AddBagImportOptions(app, a.import, kUploadBagGroup);
+  app.callback([&a, &app] { a.import_flags_given = BagImportOptionsGiven(app, kUploadBagGroup); });
 }
 
 Status CheckUploadArgs(UploadArgs& a) {
   VLMA_RETURN_IF_ERROR(ValidateAssetName(a.asset));
+  a.bag = bag::LooksLikeBag(a.dir);
+  if (a.import_flags_given && !a.bag) {
+    return InvalidArgument("the bag import options are for bags; " + a.dir + " is not a .bag, .mcap, .db3 or rosbag2 folder");
+  }
+  if (a.bag) VLMA_RETURN_IF_ERROR(a.import.Validate());
+  if (a.session_name.empty() && a.bag && !std::filesystem::is_directory(a.dir)) {
+    a.session_name = std::filesystem::path(a.dir).stem().string();
+  }
   if (a.session_name.empty()) a.session_name = DirName(a.dir);
   if (a.session_name.empty()) return InvalidArgument("cannot derive a session name from '" + a.dir + "'; pass --name");
   return Status::Ok();

@@ -17,6 +17,7 @@
 #include <vector>
 
 #include "core/status.h"
+#include "io/bag/import.h"
 
 namespace CLI {
 class App;
@@ -57,7 +58,10 @@ Status ValidateAssetName(const std::string& name);
 Status ValidateFrame(const std::string& frame);
 
 struct UploadArgs {
-  std::string dir, asset, session_name;  ///< session_name: the directory's name if not given
+  std::string dir, asset, session_name;  ///< session_name: the folder's (bag's) name if not given
+  bool bag = false;                      ///< `dir` is a bag, converted on the fly
+  bag::ImportOptions import;             ///< the bag import flags
+  bool import_flags_given = false;
 };
 struct AlignArgs {
   std::string session;  ///< as typed; session_id once checked

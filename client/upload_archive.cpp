@@ -122,10 +122,22 @@ std::uint64_t EstimateArchiveBytes(const fs::path& dir) {
   return n;
 }
 
+ArchiveSource FolderArchiveSource(const fs::path& dir) {
+  ArchiveSource s;
+  s.name = dir.string();
+  s.estimate = EstimateArchiveBytes(dir);
+  s.write = [dir](const ArchiveSink& sink) { return server::WriteTar(dir, sink); };
+  return s;
+}
+
 Result<ArchiveDigest> DigestArchive(const fs::path& dir, const ArchiveProgress& progress) {
+  return DigestArchive(FolderArchiveSource(dir), progress);
+}
+
+Result<ArchiveDigest> DigestArchive(const ArchiveSource& source, const ArchiveProgress& progress) {
   Sha256 sha;
   ArchiveDigest d;
-  VLMA_RETURN_IF_ERROR(server::WriteTar(dir, [&](const char* data, std::size_t size) {
+  VLMA_RETURN_IF_ERROR(source.write([&](const char* data, std::size_t size) {
     sha.Update(std::span<const char>(data, size));
     d.bytes += size;
     if (progress) progress(d.bytes);
@@ -137,13 +149,18 @@ Result<ArchiveDigest> DigestArchive(const fs::path& dir, const ArchiveProgress& 
 
 Status SendArchive(const fs::path& dir, std::uint64_t expected_bytes, std::uint64_t offset, std::size_t chunk_bytes,
                    const ChunkSender& send) {
+  return SendArchive(FolderArchiveSource(dir), expected_bytes, offset, chunk_bytes, send);
+}
+
+Status SendArchive(const ArchiveSource& source, std::uint64_t expected_bytes, std::uint64_t offset, std::size_t chunk_bytes,
+                   const ChunkSender& send) {
   if (chunk_bytes == 0) return InvalidArgument("SendArchive: chunk_bytes must be > 0");
-  const std::string changed = dir.string() + " changed since its checksum was computed (archive of " +
+  const std::string changed = source.name + " changed since its checksum was computed (archive of " +
                               std::to_string(expected_bytes) + " bytes expected); upload it again";
   for (int restarts = 0; restarts <= kMaxRestarts; ++restarts) {
     if (offset >= expected_bytes) return Status::Ok();
     Chunker chunker(offset, chunk_bytes, send);
-    Status st = server::WriteTar(dir, [&](const char* data, std::size_t size) {
+    Status st = source.write([&](const char* data, std::size_t size) {
       if (chunker.produced() + size > expected_bytes) return FailedPrecondition(changed);
       return chunker.Take(data, size);
     });

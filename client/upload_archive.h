@@ -31,12 +31,24 @@ struct ArchiveDigest {
   std::string sha256;  ///< 64 lower-case hex digits
 };
 
+/// An upload archive's bytes, written to `sink` the same on every call (deterministic): a
+/// session folder's tar (server/tar.h WriteTar), or a bag converted on the fly.
+using ArchiveSink = std::function<Status(const char* data, std::size_t size)>;
+struct ArchiveSource {
+  std::string name;            ///< for messages: the folder or bag
+  std::uint64_t estimate = 0;  ///< expected bytes, for the first progress bar
+  std::function<Status(const ArchiveSink& sink)> write;
+};
+/// The tar of a session folder (no layout check: CheckSessionFolder does that).
+ArchiveSource FolderArchiveSource(const std::filesystem::path& dir);
+
 /// Called with the bytes produced so far (for progress).
 using ArchiveProgress = std::function<void(std::uint64_t done)>;
 
 /// First pass: size and SHA-256 of the archive. Errors: WriteTar's (symlinks, special
 /// files, files above 8 GiB, names too long: INVALID_ARGUMENT naming the path).
 Result<ArchiveDigest> DigestArchive(const std::filesystem::path& dir, const ArchiveProgress& progress = {});
+Result<ArchiveDigest> DigestArchive(const ArchiveSource& source, const ArchiveProgress& progress = {});
 
 /// Receives the chunk at `offset`; returns the offset the server wants next: normally
 /// offset + data.size(); more (bytes it already had) skips ahead; less restarts the pass
@@ -48,6 +60,8 @@ using ChunkSender = std::function<Result<std::uint64_t>(std::uint64_t offset, st
 /// longer has `expected_bytes` (the folder changed since DigestArchive), or after too many
 /// restarts.
 Status SendArchive(const std::filesystem::path& dir, std::uint64_t expected_bytes, std::uint64_t offset,
+                   std::size_t chunk_bytes, const ChunkSender& send);
+Status SendArchive(const ArchiveSource& source, std::uint64_t expected_bytes, std::uint64_t offset,
                    std::size_t chunk_bytes, const ChunkSender& send);
 
 }  // namespace vlma::cli

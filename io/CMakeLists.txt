@@ -11,3 +11,4 @@ find_package(yaml-cpp REQUIRED)  # libyaml-cpp-dev: every YAML but OpenCV FileSt
 target_link_libraries(vlma_io
   PUBLIC vlma_core
   PRIVATE opencv_core opencv_imgcodecs opencv_imgproc yaml-cpp)
+add_subdirectory(bag)

@@ -242,7 +242,9 @@ Result<SessionMetadata> ReadMetadata(const std::filesystem::path& path) {
                                                         {"capture_date", &metadata.capture_date},
                                                         {"camera", &metadata.camera},
                                                         {"lidar", &metadata.lidar}};
-  for (const auto& [key, node] : root.map) {
+  for (const auto& entry : root.map) {
+    const std::string& key = entry.first;
+    const YamlNode& node = entry.second;
     const std::string at = path.string() + ":" + std::to_string(node.line) + ": field '" + key + "': ";
     const auto k = std::find_if(std::begin(known), std::end(known), [&](const auto& p) { return key == p.first; });
     if (k != std::end(known)) {

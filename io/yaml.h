@@ -21,11 +21,12 @@ namespace vlma {
 
 struct YamlNode {
   enum class Kind { kNull, kScalar, kSequence, kMap };
+  struct Entry;  ///< a mapping's key and value (first, second)
   Kind kind = Kind::kNull;
   std::string scalar;  ///< for kScalar (quotes removed)
   std::string tag;     ///< e.g. "!!opencv-matrix"; empty if none
   std::vector<YamlNode> items;                         ///< for kSequence
-  std::vector<std::pair<std::string, YamlNode>> map;   ///< for kMap, in file order
+  std::vector<Entry> map;                              ///< for kMap, in file order
   int line = 0;  ///< 1-based source line
 
   bool IsMap() const { return kind == Kind::kMap; }
@@ -38,6 +39,11 @@ struct YamlNode {
   Result<int> AsInt(const std::string& source, const std::string& name) const;
   /// Sequence of numbers (nested sequences flattened, row-major).
   Result<std::vector<double>> AsDoubles(const std::string& source, const std::string& name) const;
+};
+
+struct YamlNode::Entry {
+  std::string first;
+  YamlNode second;
 };
 
 /// Parses text; `source` names the file in messages. A syntax error is INVALID_ARGUMENT

@@ -44,7 +44,7 @@ Status AddKey(YamlNode& map, const std::string& key, YamlNode value, const std::
                              std::to_string(v.line) + ")");
     }
   }
-  map.map.emplace_back(key, std::move(value));
+  map.map.push_back({key, std::move(value)});
   return Status::Ok();
 }
 

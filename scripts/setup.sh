@@ -14,6 +14,14 @@ PACKAGES=(
   zlib1g-dev curl python3
   libcli11-dev                       # command lines of vlma and vlma-sim (subcommands, --help)
   libyaml-cpp-dev                    # YAML of ROS camera_info, Kalibr, metadata.yaml, rosbag2
+  # ROS 1 bags (io/bag/): Debian's rosbag storage library and message headers, no ROS runtime;
+  # its bag.h includes pluginlib, class_loader and rcpputils headers.
+  librosbag-storage-dev pluginlib-dev libclass-loader-dev librcpputils-dev
+  libsensor-msgs-dev libnav-msgs-dev libgeometry-msgs-dev libtf2-msgs-dev
+  liblz4-dev libzstd-dev             # MCAP chunk compression
+  # Bag tests: bags written by Debian's python3-rosbag; images decoded by PIL; MCAP by npm.
+  python3-rosbag python3-sensor-msgs python3-nav-msgs python3-geometry-msgs python3-tf2-msgs
+  python3-pil                        # (node and npm come with the machine; the MCAP tests skip without them)
 )
 
 missing=()

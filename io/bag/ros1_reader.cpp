@@ -1,0 +1,287 @@
+// ROS 1 bags through Debian's rosbag_storage and the message headers of sensor_msgs,
+// nav_msgs, geometry_msgs and tf2_msgs (no ROS master or runtime).
+#include <geometry_msgs/PoseStamped.h>
+#include <geometry_msgs/PoseWithCovarianceStamped.h>
+#include <geometry_msgs/TransformStamped.h>
+#include <nav_msgs/Odometry.h>
+#include <rosbag/bag.h>
+#include <rosbag/view.h>
+#include <sensor_msgs/CameraInfo.h>
+#include <sensor_msgs/CompressedImage.h>
+#include <sensor_msgs/Image.h>
+#include <sensor_msgs/PointCloud2.h>
+#include <tf2_msgs/TFMessage.h>
+
+#include <cstring>
+#include <fstream>
+#include <map>
+
+#include "core/se3.h"
+#include "io/bag/readers.h"
+
+namespace vlma::bag {
+namespace {
+
+TimeNs Ns(const ros::Time& t) { return static_cast<TimeNs>(t.toNSec()); }
+
+Header FromRos(const std_msgs::Header& h) { return {Ns(h.stamp), h.frame_id}; }
+
+Result<Pose> FromRos(const geometry_msgs::Point& p, const geometry_msgs::Quaternion& q, const std::string& what) {
+  const Eigen::Quaterniond quat(q.w, q.x, q.y, q.z);
+  if (!(quat.norm() > 0.5 && quat.norm() < 1.5) || !std::isfinite(p.x + p.y + p.z)) {
+    return InvalidArgument(what + " is not a valid pose (quaternion norm " + std::to_string(quat.norm()) + ")");
+  }
+  return MakePose(Eigen::Vector3d(p.x, p.y, p.z), quat);
+}
+
+Result<Pose> FromRos(const geometry_msgs::Transform& t, const std::string& what) {
+  geometry_msgs::Point p;
+  p.x = t.translation.x;
+  p.y = t.translation.y;
+  p.z = t.translation.z;
+  return FromRos(p, t.rotation, what);
+}
+
+class Ros1Message : public BagMessage {
+ public:
+  Ros1Message(const rosbag::MessageInstance& m, std::uint64_t index)
+      : m_(m), topic_(m.getTopic()), type_(m.getDataType()), index_(index) {}
+  const std::string& topic() const override { return topic_; }
+  const std::string& type() const override { return type_; }
+  TimeNs log_time() const override { return Ns(m_.getTime()); }
+  std::size_t size() const override { return m_.size(); }
+  std::string where() const override {
+    return "message " + std::to_string(index_) + " (recorded at " + std::to_string(m_.getTime().toSec()) + " s)";
+  }
+
+  Status Decode(Image& out) const override {
+    return With<sensor_msgs::Image>([&](const sensor_msgs::Image& m) {
+      out.header = FromRos(m.header);
+      out.height = m.height;
+      out.width = m.width;
+      out.step = m.step;
+      out.encoding = m.encoding;
+      out.big_endian = m.is_bigendian != 0;
+      out.data = m.data;
+      return Status::Ok();
+    });
+  }
+  Status Decode(CompressedImage& out) const override {
+    return With<sensor_msgs::CompressedImage>([&](const sensor_msgs::CompressedImage& m) {
+      out.header = FromRos(m.header);
+      out.format = m.format;
+      out.data = m.data;
+      return Status::Ok();
+    });
+  }
+  Status Decode(PointCloud2& out) const override {
+    return With<sensor_msgs::PointCloud2>([&](const sensor_msgs::PointCloud2& m) {
+      out.header = FromRos(m.header);
+      out.height = m.height;
+      out.width = m.width;
+      out.fields.clear();
+      for (const auto& f : m.fields) out.fields.push_back({f.name, f.offset, f.datatype, f.count});
+      out.big_endian = m.is_bigendian;
+      out.point_step = m.point_step;
+      out.row_step = m.row_step;
+      out.data = m.data;
+      out.dense = m.is_dense;
+      return Status::Ok();
+    });
+  }
+  Status Decode(CameraInfo& out) const override {
+    return With<sensor_msgs::CameraInfo>([&](const sensor_msgs::CameraInfo& m) {
+      out.header = FromRos(m.header);
+      out.height = m.height;
+      out.width = m.width;
+      out.distortion_model = m.distortion_model;
+      out.D = m.D;
+      std::copy(m.K.begin(), m.K.end(), out.K.begin());
+      return Status::Ok();
+    });
+  }
+  Status Decode(StampedPose& out) const override {
+    out.child_frame_id.clear();
+    if (type_ == "nav_msgs/Odometry") {
+      return With<nav_msgs::Odometry>([&](const nav_msgs::Odometry& m) {
+        out.header = FromRos(m.header);
+        out.child_frame_id = m.child_frame_id;
+        return Assign(out.pose, FromRos(m.pose.pose.position, m.pose.pose.orientation, "pose.pose"));
+      });
+    }
+    if (type_ == "geometry_msgs/PoseStamped") {
+      return With<geometry_msgs::PoseStamped>([&](const geometry_msgs::PoseStamped& m) {
+        out.header = FromRos(m.header);
+        return Assign(out.pose, FromRos(m.pose.position, m.pose.orientation, "pose"));
+      });
+    }
+    if (type_ == "geometry_msgs/PoseWithCovarianceStamped") {
+      return With<geometry_msgs::PoseWithCovarianceStamped>([&](const geometry_msgs::PoseWithCovarianceStamped& m) {
+        out.header = FromRos(m.header);
+        return Assign(out.pose, FromRos(m.pose.pose.position, m.pose.pose.orientation, "pose.pose"));
+      });
+    }
+    return With<geometry_msgs::TransformStamped>([&](const geometry_msgs::TransformStamped& m) {
+      out.header = FromRos(m.header);
+      out.child_frame_id = m.child_frame_id;
+      return Assign(out.pose, FromRos(m.transform, "transform"));
+    });
+  }
+  Status Decode(std::vector<StampedPose>& out) const override {
+    return With<tf2_msgs::TFMessage>([&](const tf2_msgs::TFMessage& m) {
+      out.clear();
+      for (const auto& t : m.transforms) {
+        StampedPose p;
+        p.header = FromRos(t.header);
+        p.child_frame_id = t.child_frame_id;
+        VLMA_RETURN_IF_ERROR(Assign(p.pose, FromRos(t.transform, "transforms.transform")));
+        out.push_back(std::move(p));
+      }
+      return Status::Ok();
+    });
+  }
+
+ private:
+  static Status Assign(Pose& out, Result<Pose> r) {
+    if (!r.ok()) return r.status();
+    out = *r;
+    return Status::Ok();
+  }
+
+  template <class T, class F>
+  Status With(F&& f) const {
+    const std::string want = ros::message_traits::DataType<T>::value();
+    if (type_ != want) return InvalidArgument(topic_ + ": " + where() + " is " + type_ + ", not " + want);
+    try {
+      const boost::shared_ptr<T> m = m_.instantiate<T>();
+      if (!m) return InvalidArgument(topic_ + ": " + where() + ": definition of " + type_ + " differs (md5sum)");
+      Status st = f(*m);
+      if (!st.ok()) return InvalidArgument(topic_ + ": " + where() + ": " + st.message());
+      return st;
+    } catch (const std::exception& e) {
+      return InvalidArgument(topic_ + ": " + where() + ": cannot deserialize " + type_ + ": " + e.what());
+    }
+  }
+
+  const rosbag::MessageInstance& m_;
+  std::string topic_, type_;
+  std::uint64_t index_;
+};
+
+/// index_pos of the bag header record (13 bytes in, after "#ROSBAG V2.0\n"), or -1.
+std::int64_t IndexPos(const std::filesystem::path& path) {
+  std::ifstream in(path, std::ios::binary);
+  std::vector<char> buf(4096);
+  in.read(buf.data(), static_cast<std::streamsize>(buf.size()));
+  const auto got = static_cast<std::size_t>(in.gcount());
+  if (got < 17) return -1;
+  std::uint32_t header_len;
+  std::memcpy(&header_len, buf.data() + 13, 4);
+  std::size_t pos = 17;
+  const std::size_t end = std::min<std::size_t>(got, 17 + static_cast<std::size_t>(header_len));
+  while (pos + 4 <= end) {
+    std::uint32_t n;
+    std::memcpy(&n, buf.data() + pos, 4);
+    pos += 4;
+    if (n > end - pos) break;
+    const std::string field(buf.data() + pos, n);
+    if (field.rfind("index_pos=", 0) == 0 && field.size() == 10 + 8) {
+      std::int64_t v;
+      std::memcpy(&v, field.data() + 10, 8);
+      return v;
+    }
+    pos += n;
+  }
+  return -1;
+}
+
+class Ros1Bag : public BagReader {
+ public:
+  explicit Ros1Bag(std::filesystem::path path) : path_(std::move(path)) {}
+
+  Status Open() {
+    try {
+      bag_.open(path_.string(), rosbag::bagmode::Read);
+    } catch (const rosbag::BagUnindexedException&) {
+      return InvalidArgument(path_.string() + " is an unindexed ROS 1 bag (the recorder did not close it): reindex it "
+                                              "with `rosbag reindex " + path_.string() + "` and run again");
+    } catch (const std::exception& e) {
+      std::error_code ec;
+      const auto size = static_cast<std::int64_t>(std::filesystem::file_size(path_, ec));
+      const std::int64_t index = IndexPos(path_);
+      if (index == 0) {
+        return InvalidArgument(path_.string() + " is an unindexed ROS 1 bag (the recorder did not close it): reindex it "
+                                                "with `rosbag reindex " + path_.string() + "` and run again");
+      }
+      if (index > 0 && index >= size) {
+        return InvalidArgument(path_.string() + " is truncated: its index should start at offset " + std::to_string(index) +
+                               " but the file ends at " + std::to_string(size) + " bytes; `rosbag reindex " +
+                               path_.string() + "` recovers the messages before the cut");
+      }
+      return InvalidArgument(path_.string() + ": not a readable ROS 1 bag: " + e.what());
+    }
+    compression_ = "uncompressed";
+    return Status::Ok();
+  }
+
+  std::string format() const override { return "ROS 1 bag v" + std::to_string(bag_.getMajorVersion()) + "." +
+                                               std::to_string(bag_.getMinorVersion()); }
+  const std::filesystem::path& path() const override { return path_; }
+
+  Result<std::vector<TopicInfo>> Topics() override {
+    try {
+      std::map<std::string, TopicInfo> by_name;
+      rosbag::View all(bag_);
+      for (const rosbag::ConnectionInfo* c : all.getConnections()) {
+        TopicInfo& t = by_name[c->topic];
+        t.name = c->topic;
+        t.type = c->datatype;
+      }
+      for (auto& [name, t] : by_name) {
+        rosbag::View v(bag_, rosbag::TopicQuery(name));
+        t.count = v.size();
+        if (t.count > 0) {
+          t.first = Ns(v.getBeginTime());
+          t.last = Ns(v.getEndTime());
+        }
+      }
+      std::vector<TopicInfo> out;
+      for (auto& [n, t] : by_name) out.push_back(std::move(t));
+      return out;
+    } catch (const std::exception& e) {
+      return InvalidArgument(path_.string() + ": " + e.what());
+    }
+  }
+
+  Status Read(const std::set<std::string>& topics, const MessageVisitor& visit) override {
+    std::uint64_t index = 0;
+    try {
+      std::unique_ptr<rosbag::View> view =
+          topics.empty() ? std::make_unique<rosbag::View>(bag_)
+                         : std::make_unique<rosbag::View>(bag_, rosbag::TopicQuery(std::vector<std::string>(topics.begin(), topics.end())));
+      for (const rosbag::MessageInstance& m : *view) {
+        const Ros1Message msg(m, index++);
+        VLMA_RETURN_IF_ERROR(visit(msg));
+      }
+    } catch (const std::exception& e) {
+      return InvalidArgument(path_.string() + ": cannot read message " + std::to_string(index) + ": " + e.what() +
+                             " (truncated or corrupt bag?)");
+    }
+    return Status::Ok();
+  }
+
+ private:
+  std::filesystem::path path_;
+  rosbag::Bag bag_;
+  std::string compression_;
+};
+
+}  // namespace
+
+Result<std::unique_ptr<BagReader>> OpenRos1(const std::filesystem::path& path) {
+  auto bag = std::make_unique<Ros1Bag>(path);
+  VLMA_RETURN_IF_ERROR(bag->Open());
+  return std::unique_ptr<BagReader>(std::move(bag));
+}
+
+}  // namespace vlma::bag
