@@ -90,7 +90,7 @@ class FileSource : public ByteSource {
     in_.clear();
     in_.seekg(static_cast<std::streamoff>(offset));
     in_.read(reinterpret_cast<char*>(out.data()), static_cast<std::streamsize>(out.size()));
-    if (!in_) return DataLoss("read error at offset " + std::to_string(offset));
+    if (!in_ && !out.empty()) return DataLoss("read error at offset " + std::to_string(offset));
     return Status::Ok();
   }
 
@@ -105,7 +105,7 @@ class MemSource : public ByteSource {
   std::uint64_t size() const override { return b_.size(); }
   Status ReadAt(std::uint64_t offset, std::span<std::uint8_t> out) override {
     if (offset > b_.size() || out.size() > b_.size() - offset) return OutOfRange("read past the end");
-    std::memcpy(out.data(), b_.data() + offset, out.size());
+    if (!out.empty()) std::memcpy(out.data(), b_.data() + offset, out.size());
     return Status::Ok();
   }
 

@@ -195,29 +195,58 @@ std::int64_t IndexPos(const std::filesystem::path& path) {
   return -1;
 }
 
+/// Walks the top-level records (<u32 header_len><header><u32 data_len><data>) and checks
+/// every length against the file, before rosbag_storage sizes buffers by them (it would
+/// allocate what a corrupt length says). OK, or INVALID_ARGUMENT naming the offset.
+Status CheckRecordLengths(const std::filesystem::path& path) {
+  std::ifstream in(path, std::ios::binary);
+  in.seekg(0, std::ios::end);
+  const auto size = static_cast<std::uint64_t>(in.tellg());
+  std::uint64_t pos = 13;  // after "#ROSBAG V2.0\n"
+  while (pos < size) {
+    std::uint32_t len[2];
+    for (int part = 0; part < 2; ++part) {
+      if (size - pos < 4) {
+        return InvalidArgument(path.string() + " is truncated: the record at offset " + std::to_string(pos) +
+                               " is cut off at the end of the file (" + std::to_string(size) + " bytes)");
+      }
+      in.seekg(static_cast<std::streamoff>(pos));
+      in.read(reinterpret_cast<char*>(&len[part]), 4);
+      if (!in) return DataLoss("read error in " + path.string() + " at offset " + std::to_string(pos));
+      if (len[part] > size - pos - 4) {
+        return InvalidArgument(path.string() + " is truncated or corrupt: the record " + (part ? "data" : "header") +
+                               " at offset " + std::to_string(pos) + " claims " + std::to_string(len[part]) +
+                               " bytes, the file has " + std::to_string(size - pos - 4) + " left");
+      }
+      pos += 4 + static_cast<std::uint64_t>(len[part]);
+    }
+  }
+  return Status::Ok();
+}
+
 class Ros1Bag : public BagReader {
  public:
   explicit Ros1Bag(std::filesystem::path path) : path_(std::move(path)) {}
 
   Status Open() {
+    const std::int64_t index = IndexPos(path_);
+    if (index == 0) {
+      return InvalidArgument(path_.string() + " is an unindexed ROS 1 bag (the recorder did not close it): reindex it "
+                                              "with `rosbag reindex " + path_.string() + "` and run again");
+    }
+    std::error_code ec;
+    if (index > 0 && static_cast<std::uint64_t>(index) >= std::filesystem::file_size(path_, ec)) {
+      return InvalidArgument(path_.string() + " is truncated: its index should start at offset " + std::to_string(index) +
+                             " but the file ends at " + std::to_string(std::filesystem::file_size(path_, ec)) +
+                             " bytes; `rosbag reindex " + path_.string() + "` recovers the messages before the cut");
+    }
+    VLMA_RETURN_IF_ERROR(CheckRecordLengths(path_));
     try {
       bag_.open(path_.string(), rosbag::bagmode::Read);
     } catch (const rosbag::BagUnindexedException&) {
       return InvalidArgument(path_.string() + " is an unindexed ROS 1 bag (the recorder did not close it): reindex it "
                                               "with `rosbag reindex " + path_.string() + "` and run again");
     } catch (const std::exception& e) {
-      std::error_code ec;
-      const auto size = static_cast<std::int64_t>(std::filesystem::file_size(path_, ec));
-      const std::int64_t index = IndexPos(path_);
-      if (index == 0) {
-        return InvalidArgument(path_.string() + " is an unindexed ROS 1 bag (the recorder did not close it): reindex it "
-                                                "with `rosbag reindex " + path_.string() + "` and run again");
-      }
-      if (index > 0 && index >= size) {
-        return InvalidArgument(path_.string() + " is truncated: its index should start at offset " + std::to_string(index) +
-                               " but the file ends at " + std::to_string(size) + " bytes; `rosbag reindex " +
-                               path_.string() + "` recovers the messages before the cut");
-      }
       return InvalidArgument(path_.string() + ": not a readable ROS 1 bag: " + e.what());
     }
     compression_ = "uncompressed";
