@@ -22,6 +22,8 @@ enum class StatusCode {
   kDataLoss,
   kUnavailable,
   kInternal,
+  kUnauthenticated,   ///< no or a bad credential
+  kPermissionDenied,  ///< a valid credential without the right
 };
 
 /// Name of a code, e.g. "INVALID_ARGUMENT".
@@ -59,6 +61,19 @@ inline Status ResourceExhausted(std::string m) {
   return {StatusCode::kResourceExhausted, std::move(m)};
 }
 inline Status Cancelled(std::string m) { return {StatusCode::kCancelled, std::move(m)}; }
+inline Status Unavailable(std::string m) { return {StatusCode::kUnavailable, std::move(m)}; }
+inline Status Unauthenticated(std::string m) { return {StatusCode::kUnauthenticated, std::move(m)}; }
+inline Status PermissionDenied(std::string m) { return {StatusCode::kPermissionDenied, std::move(m)}; }
+
+/// A full disk is RESOURCE_EXHAUSTED with a message holding kDiskFullPrefix (after any
+/// WithContext prefixes): the failed write kept nothing, and succeeds once there is space.
+inline constexpr const char* kDiskFullPrefix = "disk full: ";
+inline Status DiskFull(const std::string& what) {
+  return ResourceExhausted(std::string(kDiskFullPrefix) + what);
+}
+inline bool IsDiskFull(const Status& s) {
+  return s.code() == StatusCode::kResourceExhausted && s.message().find(kDiskFullPrefix) != std::string::npos;
+}
 
 /// Either a value or a non-ok Status. Accessing value() of an error is a programming
 /// error (checked in debug builds only); callers test ok() first.

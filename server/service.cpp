@@ -365,7 +365,7 @@ grpc::Status AlignmentServiceImpl::DeleteSession(grpc::ServerContext*, const v1:
               "session(s) " + users + " were aligned against " + name + "; pass force to delete it anyway"};
     }
   }
-  VLMA_GRPC_RETURN_IF_ERROR(archive_->DeleteSession(id));
+  VLMA_GRPC_RETURN_IF_ERROR(archive_->DeleteSession(id, r->force()));
   out->set_session_id(id);
   return grpc::Status::OK;
 }

@@ -28,6 +28,10 @@ grpc::Status ToGrpcStatus(const Status& status) {
       return {grpc::StatusCode::UNAVAILABLE, status.message()};
     case StatusCode::kInternal:
       return {grpc::StatusCode::INTERNAL, status.message()};
+    case StatusCode::kUnauthenticated:
+      return {grpc::StatusCode::UNAUTHENTICATED, status.message()};
+    case StatusCode::kPermissionDenied:
+      return {grpc::StatusCode::PERMISSION_DENIED, status.message()};
   }
   return {grpc::StatusCode::UNKNOWN, status.message()};
 }
@@ -57,6 +61,10 @@ Status FromGrpcStatus(const grpc::Status& status) {
       return {StatusCode::kUnavailable, m};
     case grpc::StatusCode::INTERNAL:
       return {StatusCode::kInternal, m};
+    case grpc::StatusCode::UNAUTHENTICATED:
+      return {StatusCode::kUnauthenticated, m};
+    case grpc::StatusCode::PERMISSION_DENIED:
+      return {StatusCode::kPermissionDenied, m};
     case grpc::StatusCode::DEADLINE_EXCEEDED:
       return {StatusCode::kUnavailable, std::string("DEADLINE_EXCEEDED: ") + m};
     default:

@@ -11,9 +11,9 @@ namespace vlma::server {
 /// vlma codes map one-to-one onto the gRPC codes of the same name.
 grpc::Status ToGrpcStatus(const Status& status);
 
-/// Inverse of ToGrpcStatus; gRPC codes without a vlma twin become: UNKNOWN,
-/// PERMISSION_DENIED, ABORTED, UNIMPLEMENTED, UNAUTHENTICATED -> kInternal (the message
-/// keeps the gRPC code name as a prefix), DEADLINE_EXCEEDED -> kUnavailable.
+/// Inverse of ToGrpcStatus; gRPC codes without a vlma twin become: UNKNOWN, ABORTED,
+/// UNIMPLEMENTED -> kInternal (the message keeps the gRPC code name as a prefix),
+/// DEADLINE_EXCEEDED -> kUnavailable.
 Status FromGrpcStatus(const grpc::Status& status);
 
 /// "NOT_FOUND", ... ("UNKNOWN" for values outside the enum).

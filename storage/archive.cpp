@@ -90,6 +90,7 @@ namespace {
 constexpr const char* kAlignmentStateNames[] = {"pending", "root", "aligned", "no_overlap", "failed"};
 constexpr const char* kJobStateNames[] = {"queued", "running", "succeeded", "failed", "cancelled", "interrupted"};
 constexpr const char* kUploadStateNames[] = {"open", "committed", "aborted"};
+constexpr const char* kTokenRoleNames[] = {"reader", "uploader", "admin"};
 
 template <class E, size_t N>
 Result<E> ParseEnum(std::string_view name, const char* const (&names)[N], const char* what) {
@@ -142,6 +143,10 @@ Result<JobState> ParseJobState(std::string_view name) { return ParseEnum<JobStat
 Result<UploadState> ParseUploadState(std::string_view name) {
   return ParseEnum<UploadState>(name, kUploadStateNames, "upload state");
 }
+const char* TokenRoleName(TokenRole role) { return kTokenRoleNames[static_cast<int>(role)]; }
+Result<TokenRole> ParseTokenRole(std::string_view name) {
+  return ParseEnum<TokenRole>(name, kTokenRoleNames, "token role (reader, uploader or admin)");
+}
 
 Status ValidateArchiveName(std::string_view name, std::string_view field) {
   if (name.empty() || name.size() > 128) {
@@ -163,6 +168,7 @@ Status ArchiveOptions::Validate() const {
                            std::to_string(storage_internal::LatestSchemaVersion()) + "]");
   }
   if (testing_fail_after_rows < -1) return InvalidArgument("ArchiveOptions.testing_fail_after_rows must be >= -1");
+  if (testing_max_page_count < 0) return InvalidArgument("ArchiveOptions.testing_max_page_count must be >= 0");
   return Status::Ok();
 }
 
@@ -200,6 +206,9 @@ Result<std::unique_ptr<Archive>> Archive::Open(const std::filesystem::path& db_f
   if (*mode != "wal") return FailedPrecondition(where + ": WAL journal mode unavailable (got '" + *mode + "')");
   VLMA_RETURN_IF_ERROR(d.Exec("PRAGMA foreign_keys = ON"));
   VLMA_RETURN_IF_ERROR(d.Exec(options.synchronous_full ? "PRAGMA synchronous = FULL" : "PRAGMA synchronous = NORMAL"));
+  if (options.testing_max_page_count > 0) {
+    VLMA_RETURN_IF_ERROR(d.QueryInt("PRAGMA max_page_count = " + std::to_string(options.testing_max_page_count)).status());
+  }
   VLMA_RETURN_IF_ERROR(storage_internal::MigrateSchema(d, options.testing_schema_version, db_file));
   VLMA_ASSIGN_OR_RETURN(const std::int64_t version, d.QueryInt("PRAGMA user_version"));
   impl->schema_version = static_cast<int>(version);

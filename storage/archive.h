@@ -55,9 +55,10 @@ namespace vlma {
 
 struct ArchiveOptions {
   bool create_if_missing = true;   ///< false: NOT_FOUND when the file does not exist
-  /// PRAGMA synchronous: false = NORMAL (WAL: a power cut may lose the last commits, never
-  /// corrupts), true = FULL (every commit durable on return; slower).
-  bool synchronous_full = false;
+  /// PRAGMA synchronous: true = FULL (the WAL is fsync'ed at every commit: a method that
+  /// returned OK survives a power cut), false = NORMAL (WAL: a power cut may lose the last
+  /// commits, never corrupts; faster).
+  bool synchronous_full = true;
   int busy_timeout_ms = 5000;      ///< wait for another connection's lock, ms; >= 0
 
   /// TESTING ONLY. 0 = migrate to the latest schema; k > 0 = apply migrations up to
@@ -67,6 +68,9 @@ struct ArchiveOptions {
   /// TESTING ONLY. >= 0: inside each InsertSession / StoreAlignment, the row write after
   /// this many rows fails with INTERNAL (fault injection for the atomicity tests). -1 = off.
   std::int64_t testing_fail_after_rows = -1;
+  /// TESTING ONLY. > 0: PRAGMA max_page_count, so writes that would grow the file beyond it
+  /// fail with SQLITE_FULL exactly as on a full disk. 0 = off.
+  std::int64_t testing_max_page_count = 0;
 
   /// INVALID_ARGUMENT naming the offending field.
   Status Validate() const;
@@ -83,6 +87,9 @@ enum class AlignmentState {
 };
 enum class JobState { kQueued, kRunning, kSucceeded, kFailed, kCancelled, kInterrupted };
 enum class UploadState { kOpen, kCommitted, kAborted };
+/// What an API token may do: reader (read), uploader (read, upload, align), admin
+/// (everything). Ordered: a higher role includes the lower ones.
+enum class TokenRole { kReader, kUploader, kAdmin };
 
 /// Lower-case names ("pending", "root", "aligned", "no_overlap", "failed"; "queued",
 /// "running", "succeeded", "failed", "cancelled", "interrupted"; "open", "committed",
@@ -90,6 +97,8 @@ enum class UploadState { kOpen, kCommitted, kAborted };
 const char* AlignmentStateName(AlignmentState state);
 const char* JobStateName(JobState state);
 const char* UploadStateName(UploadState state);
+const char* TokenRoleName(TokenRole role);  ///< "reader", "uploader", "admin"
+Result<TokenRole> ParseTokenRole(std::string_view name);
 Result<AlignmentState> ParseAlignmentState(std::string_view name);
 Result<JobState> ParseJobState(std::string_view name);
 Result<UploadState> ParseUploadState(std::string_view name);
@@ -261,6 +270,69 @@ struct UploadRecord {
   UploadState state = UploadState::kOpen;
 };
 
+// ---------------------------------------------------------------- tokens, audit
+
+/// An API token. The secret itself is never stored: only its SHA-256 (`hash`).
+struct TokenRecord {
+  std::int64_t id = 0;
+  std::string name;             ///< ValidateArchiveName rules; unique among unrevoked tokens
+  TokenRole role = TokenRole::kReader;
+  std::vector<std::string> assets;  ///< asset names it may see, sorted; empty = every asset
+  TimeNs created_at = 0;
+  TimeNs expires_at = 0;        ///< 0 = never
+  TimeNs last_used_at = 0;      ///< 0 = never used (updated at most once a minute)
+  TimeNs revoked_at = 0;        ///< 0 = active
+};
+
+struct NewToken {
+  std::string name;
+  TokenRole role = TokenRole::kReader;
+  std::vector<std::string> assets;  ///< ValidateArchiveName rules each; empty = every asset
+  TimeNs expires_at = 0;            ///< 0 = never
+  std::vector<std::uint8_t> hash;   ///< SHA-256 of the secret, 32 bytes
+};
+
+/// One audited call.
+struct AuditRecord {
+  std::int64_t id = 0;      ///< set by the archive (increasing)
+  TimeNs time = 0;          ///< set by the archive when 0
+  std::string token;        ///< token name; "" when the call carried none or a bad one
+  std::string method;       ///< e.g. "/vlma.v1.AlignmentService/DeleteSession"
+  std::string target;       ///< e.g. "session 5", "asset 'bridge'"
+  std::string asset;        ///< asset name the target belongs to; "" when none / unknown
+  int code = 0;             ///< gRPC status code of the reply
+  std::string message;      ///< the reply's error message (truncated to 1 KiB)
+  std::string peer;         ///< client address
+};
+
+struct AuditFilter {
+  std::int64_t before_id = 0;  ///< only events with a smaller id; 0 = from the newest
+  size_t limit = 100;          ///< at most this many, newest first
+  std::string asset;           ///< "" = every asset
+};
+
+// ---------------------------------------------------------------- checks
+
+enum class CheckDepth {
+  /// PRAGMA quick_check, foreign_key_check and the archive's own references (frame
+  /// sessions, alignment states); proportional to the file size, no blob decoding.
+  kQuick,
+  /// PRAGMA integrity_check, foreign_key_check, the references, and every stored blob
+  /// decoded (the scan codec's and the vocabulary's CRC-32s, every pose, trajectory,
+  /// calibration, feature and spline blob).
+  kFull,
+};
+
+struct CheckReport {
+  CheckDepth depth = CheckDepth::kQuick;
+  std::vector<std::string> problems;  ///< empty when the archive is sound (at most 100 listed)
+  size_t problem_count = 0;           ///< all problems found, listed or not
+  size_t sessions = 0, scans = 0, keyframes = 0, alignments = 0;  ///< rows checked
+  size_t blobs_checked = 0;           ///< kFull: blobs decoded
+  double seconds = 0;
+  bool ok() const { return problem_count == 0; }
+};
+
 // ---------------------------------------------------------------- the archive
 
 class Archive {
@@ -304,11 +376,17 @@ class Archive {
   /// Time order: capture_date (text), then created_at, then id.
   Result<std::vector<SessionRecord>> ListSessions(std::int64_t asset_id);
   /// Deletes the session and everything of it (keyframes, scans, alignment, jobs).
-  /// FAILED_PRECONDITION if a job of it is queued or running, or if it is the asset's frame
-  /// session while another session of the asset is kAligned (their poses are expressed in
-  /// its frame). Deleting the frame session otherwise resets frame_session_id to 0 (the
-  /// vocabulary stays).
-  Status DeleteSession(std::int64_t session_id);
+  /// FAILED_PRECONDITION naming what is in the way (and nothing deleted):
+  ///  * a job of it is queued or running;
+  ///  * it is placed (root or aligned) and a job of its asset is queued or running (the job
+  ///    may use it as a reference);
+  ///  * it is the asset's frame session while other sessions are kAligned (their poses are
+  ///    expressed in its frame), whatever `cascade_references`;
+  ///  * other sessions' alignments hold relative trajectories or matches against it, unless
+  ///    `cascade_references`, which deletes those rows with it (their alignments stay).
+  /// Deleting the frame session otherwise resets frame_session_id to 0 (the vocabulary
+  /// stays). Ids are never reused.
+  Status DeleteSession(std::int64_t session_id, bool cascade_references = false);
   Result<Trajectory> LoadTrajectory(std::int64_t session_id);
   Result<Calibration> LoadCalibration(std::int64_t session_id);  ///< NOT_FOUND if it has none
   /// In index order.
@@ -375,8 +453,37 @@ class Archive {
   Result<std::int64_t> SessionBytes(std::int64_t session_id);
   /// PRAGMA integrity_check and foreign_key_check; DATA_LOSS listing the first problems.
   Status CheckIntegrity();
+  /// The checks of `depth` (see CheckDepth); problems are listed, not returned as an error
+  /// (the status is an error only when the checks themselves cannot run).
+  Result<CheckReport> Check(CheckDepth depth);
+
+  // ---- tokens (hash lookups; the server derives roles and scopes from them), audit log
+  /// ALREADY_EXISTS when an unrevoked token has the name; INVALID_ARGUMENT for bad names,
+  /// asset names or a hash that is not 32 bytes.
+  Result<std::int64_t> CreateToken(const NewToken& token);
+  /// The token with this hash (revoked and expired ones too: the caller decides). NOT_FOUND.
+  Result<TokenRecord> FindTokenByHash(std::span<const std::uint8_t> hash);
+  Result<std::vector<TokenRecord>> ListTokens();  ///< by id, revoked ones too
+  /// Revokes the unrevoked token named `name`. NOT_FOUND when there is none.
+  Result<TokenRecord> RevokeToken(const std::string& name);
+  /// Sets last_used_at (one row, one statement).
+  Status TouchToken(std::int64_t token_id, TimeNs when);
+  /// Appends one event (id and, when 0, time set here). One row, one statement.
+  Result<std::int64_t> AppendAudit(const AuditRecord& event);
+  Result<std::vector<AuditRecord>> ListAudit(const AuditFilter& filter = {});
 
   struct Impl;  ///< opaque; defined in storage/archive_impl.h (internal to vlma_storage)
+
+  /// A consistent copy of the archive `db_file` at `out_file` (SQLite's online backup, one
+  /// read transaction: safe while servers write; the copy is a single file in rollback
+  /// journal mode, fsync'ed, then integrity-checked, then renamed into place).
+  /// ALREADY_EXISTS if out_file exists; FAILED_PRECONDITION for a file that is not a vlma
+  /// archive or is newer than this build.
+  static Status Backup(const std::filesystem::path& db_file, const std::filesystem::path& out_file);
+  /// Makes `db_file` (which must not exist) from a backup: checks it (vlma archive,
+  /// integrity_check), copies it, then opens it once, which migrates it to this build's
+  /// schema. ALREADY_EXISTS if db_file exists; DATA_LOSS for a damaged backup.
+  static Status Restore(const std::filesystem::path& backup_file, const std::filesystem::path& db_file);
 
  private:
   explicit Archive(std::unique_ptr<Impl> impl);

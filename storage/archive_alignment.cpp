@@ -289,6 +289,28 @@ Status ReadAlignmentChildren(Database& db, std::int64_t session_id, AlignmentRec
 
 }  // namespace
 
+namespace {
+
+/// Every reference session of the relative trajectories and matches must exist now (the
+/// foreign keys would refuse the rows anyway; this names the session): a reference
+/// deleted while the alignment ran makes the result FAILED_PRECONDITION, not stored.
+Status CheckReferences(Database& db, std::int64_t session_id, const AlignmentRecord& a) {
+  std::set<std::int64_t> ids;
+  for (const RelativeTrajectory& r : a.relative) ids.insert(r.reference_session_id);
+  for (const StoredMatch& m : a.matches) ids.insert(m.reference_session_id);
+  for (const std::int64_t id : ids) {
+    const Result<std::int64_t> asset = SessionAsset(db, id);
+    if (asset.status().code() == StatusCode::kNotFound) {
+      return FailedPrecondition("reference session " + std::to_string(id) + " of session " +
+                                std::to_string(session_id) + " was deleted; the alignment is not stored");
+    }
+    VLMA_RETURN_IF_ERROR(asset.status());
+  }
+  return Status::Ok();
+}
+
+}  // namespace
+
 Status Archive::StoreAlignment(std::int64_t session_id, const AlignmentRecord& alignment) {
   VLMA_RETURN_IF_ERROR(ValidateAlignment(alignment));
   std::lock_guard<std::mutex> lock(impl_->mutex);
@@ -296,6 +318,7 @@ Status Archive::StoreAlignment(std::int64_t session_id, const AlignmentRecord& a
   impl_->rows_written = 0;
   VLMA_ASSIGN_OR_RETURN(Transaction tx, Transaction::Begin(db, Transaction::Kind::kWrite));
   VLMA_RETURN_IF_ERROR(ApplyRootRules(db, session_id, alignment.state));
+  VLMA_RETURN_IF_ERROR(CheckReferences(db, session_id, alignment));
   VLMA_RETURN_IF_ERROR(ClearAlignment(db, session_id));
   VLMA_RETURN_IF_ERROR(InsertAlignmentRow(*impl_, session_id, alignment));
   VLMA_RETURN_IF_ERROR(InsertRelative(*impl_, session_id, alignment));

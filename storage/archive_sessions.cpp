@@ -345,28 +345,91 @@ Result<std::vector<SessionRecord>> Archive::ListSessions(std::int64_t asset_id) 
   return QuerySessions(*impl_->db, "WHERE asset_id = ? ORDER BY capture_date, created_at, id", asset_id);
 }
 
-Status Archive::DeleteSession(std::int64_t session_id) {
+namespace {
+
+/// "a, b and c" of the rows `sql` returns (column 0 formatted by `item`), at most 10 named.
+template <class F>
+Result<std::string> NameRows(Database& db, const std::string& sql, std::int64_t p1, std::int64_t p2, F item) {
+  VLMA_ASSIGN_OR_RETURN(Statement stmt, db.Prepare(sql));
+  stmt.Bind(1, p1).Bind(2, p2);
+  std::vector<std::string> names;
+  size_t total = 0;
+  for (;;) {
+    VLMA_ASSIGN_OR_RETURN(const bool row, stmt.Step());
+    if (!row) break;
+    if (++total <= 10) names.push_back(item(stmt));
+  }
+  std::string out;
+  for (size_t i = 0; i < names.size(); ++i) out += (i == 0 ? "" : i + 1 == names.size() && total == names.size() ? " and " : ", ") + names[i];
+  if (total > names.size()) out += " and " + std::to_string(total - names.size()) + " more";
+  return out;
+}
+
+std::string SessionItem(const Statement& s) { return "session " + std::to_string(s.Int(0)) + " ('" + s.Text(1) + "')"; }
+
+}  // namespace
+
+Status Archive::DeleteSession(std::int64_t session_id, bool cascade_references) {
   std::lock_guard<std::mutex> lock(impl_->mutex);
   Database& db = *impl_->db;
   VLMA_ASSIGN_OR_RETURN(Transaction tx, Transaction::Begin(db, Transaction::Kind::kWrite));
   VLMA_ASSIGN_OR_RETURN(const std::int64_t asset_id, SessionAsset(db, session_id));
-  const std::string sid = std::to_string(session_id);
-  VLMA_ASSIGN_OR_RETURN(Statement jobs, db.Prepare("SELECT count(*) FROM jobs WHERE session_id = ? AND state IN (?, ?)"));
-  jobs.Bind(1, session_id).Bind(2, static_cast<int>(JobState::kQueued)).Bind(3, static_cast<int>(JobState::kRunning));
-  VLMA_RETURN_IF_ERROR(jobs.Step().status());
-  if (jobs.Int(0) > 0) return FailedPrecondition("session " + sid + " has a queued or running job");
+  VLMA_ASSIGN_OR_RETURN(Statement info, db.Prepare("SELECT s.name, s.alignment_state, a.name FROM sessions s "
+                                                   "JOIN assets a ON a.id = s.asset_id WHERE s.id = ?"));
+  info.Bind(1, session_id);
+  VLMA_RETURN_IF_ERROR(info.Step().status());
+  const std::string what = "session " + std::to_string(session_id) + " ('" + info.Text(0) + "')";
+  const auto state = static_cast<AlignmentState>(info.Int(1));
+  const std::string asset_name = info.Text(2);
+  const auto queued = static_cast<std::int64_t>(JobState::kQueued);
+  const auto running = static_cast<std::int64_t>(JobState::kRunning);
+  const auto job_item = [](const Statement& j) {
+    return "job " + std::to_string(j.Int(0)) + " (aligning session " + std::to_string(j.Int(1)) + ")";
+  };
+  VLMA_ASSIGN_OR_RETURN(const std::string own_jobs,
+                        NameRows(db, "SELECT id, session_id FROM jobs WHERE session_id = ?1 AND state IN (?2, " +
+                                         std::to_string(running) + ") ORDER BY id",
+                                 session_id, queued, job_item));
+  if (!own_jobs.empty()) {
+    return FailedPrecondition(what + " has a queued or running alignment: " + own_jobs + "; cancel it first");
+  }
+  if (state == AlignmentState::kRoot || state == AlignmentState::kAligned) {
+    VLMA_ASSIGN_OR_RETURN(
+        const std::string asset_jobs,
+        NameRows(db, "SELECT j.id, j.session_id FROM jobs j JOIN sessions s ON s.id = j.session_id "
+                     "WHERE s.asset_id = ?1 AND j.state IN (?2, " + std::to_string(running) + ") ORDER BY j.id",
+                 asset_id, queued, job_item));
+    if (!asset_jobs.empty()) {
+      return FailedPrecondition(what + " has a place in asset '" + asset_name + "' and " + asset_jobs +
+                                " may use it as a reference; wait for it or cancel it first");
+    }
+  }
   VLMA_ASSIGN_OR_RETURN(const AssetState asset, ReadAssetState(db, asset_id));
   if (asset.frame_session_id == session_id) {
-    VLMA_ASSIGN_OR_RETURN(Statement aligned,
-                          db.Prepare("SELECT count(*) FROM sessions WHERE asset_id = ? AND id != ? AND alignment_state = ?"));
-    aligned.Bind(1, asset_id).Bind(2, session_id).Bind(3, static_cast<int>(AlignmentState::kAligned));
-    VLMA_RETURN_IF_ERROR(aligned.Step().status());
-    if (aligned.Int(0) > 0) {
-      return FailedPrecondition("session " + sid + " defines the frame of asset " + std::to_string(asset_id) + " and " +
-                                std::to_string(aligned.Int(0)) + " other session(s) are aligned to it");
+    VLMA_ASSIGN_OR_RETURN(const std::string aligned,
+                          NameRows(db, "SELECT id, name FROM sessions WHERE asset_id = ?1 AND id != ?2 AND alignment_state = " +
+                                           std::to_string(static_cast<int>(AlignmentState::kAligned)) + " ORDER BY id",
+                                   asset_id, session_id, SessionItem));
+    if (!aligned.empty()) {
+      return FailedPrecondition(what + " defines the frame of asset '" + asset_name + "' and " + aligned +
+                                (aligned.find(" and ") == std::string::npos ? " is" : " are") +
+                                " aligned in it; delete those first");
     }
     VLMA_ASSIGN_OR_RETURN(Statement reset, db.Prepare("UPDATE assets SET frame_session_id = 0 WHERE id = ?"));
     VLMA_RETURN_IF_ERROR(reset.Bind(1, asset_id).Run());
+  }
+  if (!cascade_references) {
+    VLMA_ASSIGN_OR_RETURN(
+        const std::string users,
+        NameRows(db, "SELECT DISTINCT s.id, s.name FROM sessions s WHERE s.id != ?2 AND s.id IN ("
+                     "SELECT session_id FROM alignment_relative WHERE reference_session_id = ?1 UNION "
+                     "SELECT session_id FROM alignment_matches WHERE reference_session_id = ?1) ORDER BY s.id",
+                 session_id, session_id, SessionItem));
+    if (!users.empty()) {
+      return FailedPrecondition(users + (users.find(" and ") == std::string::npos ? " was" : " were") +
+                                " aligned against " + what + "; delete with force to remove their relative "
+                                "trajectories and matches to it as well");
+    }
   }
   VLMA_ASSIGN_OR_RETURN(Statement del, db.Prepare("DELETE FROM sessions WHERE id = ?"));
   VLMA_RETURN_IF_ERROR(del.Bind(1, session_id).Run());

@@ -1,6 +1,7 @@
 #include "storage/schema.h"
 
 #include <array>
+#include <initializer_list>
 #include <string>
 #include <vector>
 
@@ -173,6 +174,116 @@ ALTER TABLE alignment_matches ADD COLUMN depth_guess INTEGER NOT NULL DEFAULT 0;
 ALTER TABLE alignment_matches ADD COLUMN guess_correction_m REAL NOT NULL DEFAULT 0;
 )sql";
 
+// Version 5: session and job ids are never reused (AUTOINCREMENT), relative trajectories
+// and matches reference their session by a foreign key (ON DELETE CASCADE: a session
+// deleted with force takes the rows that pointed at it), API tokens and the audit log.
+// The AUTOINCREMENT and REFERENCES changes need the tables rebuilt (RebuildForV5), the
+// rest is plain SQL.
+constexpr const char* kV5TokensAudit = R"sql(
+CREATE TABLE tokens (
+  id INTEGER PRIMARY KEY AUTOINCREMENT,
+  name TEXT NOT NULL,
+  hash BLOB NOT NULL UNIQUE,
+  role INTEGER NOT NULL,
+  assets TEXT NOT NULL DEFAULT '',
+  created_at INTEGER NOT NULL,
+  expires_at INTEGER NOT NULL DEFAULT 0,
+  last_used_at INTEGER NOT NULL DEFAULT 0,
+  revoked_at INTEGER NOT NULL DEFAULT 0
+);
+CREATE UNIQUE INDEX tokens_active_name ON tokens(name) WHERE revoked_at = 0;
+CREATE TABLE audit (
+  id INTEGER PRIMARY KEY AUTOINCREMENT,
+  time INTEGER NOT NULL,
+  token TEXT NOT NULL,
+  method TEXT NOT NULL,
+  target TEXT NOT NULL,
+  asset TEXT NOT NULL,
+  code INTEGER NOT NULL,
+  message TEXT NOT NULL,
+  peer TEXT NOT NULL
+);
+CREATE INDEX audit_asset ON audit(asset, id);
+)sql";
+
+/// One textual change of a table's CREATE statement.
+struct ColumnEdit {
+  const char* from;
+  const char* to;
+};
+
+/// Rebuilds `table` from its own CREATE statement with `edits` applied (every column the
+/// file has, including ones later migrations added, is kept in order), its rows and its
+/// indexes. Foreign keys must be off (MigrateSchema does that for rebuilds_tables steps).
+Status RebuildTable(Database& db, const std::string& table, std::initializer_list<ColumnEdit> edits) {
+  std::string sql;
+  std::vector<std::string> indexes;
+  {  // (statements finalized before the DROP: an open read of sqlite_schema locks it)
+    VLMA_ASSIGN_OR_RETURN(Statement get, db.Prepare("SELECT sql FROM sqlite_schema WHERE type = 'table' AND name = ?"));
+    get.Bind(1, table);
+    VLMA_ASSIGN_OR_RETURN(const bool found, get.Step());
+    if (!found) return Internal("table " + table + " does not exist");
+    sql = get.Text(0);
+    VLMA_ASSIGN_OR_RETURN(Statement idx, db.Prepare("SELECT sql FROM sqlite_schema WHERE type = 'index' AND "
+                                                    "tbl_name = ? AND sql IS NOT NULL"));
+    idx.Bind(1, table);
+    for (;;) {
+      VLMA_ASSIGN_OR_RETURN(const bool row, idx.Step());
+      if (!row) break;
+      indexes.push_back(idx.Text(0));
+    }
+  }
+  const std::string head = "CREATE TABLE " + table + " (";
+  if (sql.rfind(head, 0) != 0) return Internal("unexpected CREATE statement of table " + table);
+  const std::string rebuilt = table + "_rebuilt";
+  sql.replace(0, head.size(), "CREATE TABLE " + rebuilt + " (");
+  for (const ColumnEdit& e : edits) {
+    const size_t at = sql.find(e.from);
+    if (at == std::string::npos) return Internal("table " + table + " has no '" + e.from + "' column definition");
+    sql.replace(at, std::string(e.from).size(), e.to);
+  }
+  VLMA_RETURN_IF_ERROR(db.Exec(sql));
+  VLMA_RETURN_IF_ERROR(db.Exec("INSERT INTO " + rebuilt + " SELECT * FROM " + table));
+  VLMA_RETURN_IF_ERROR(db.Exec("DROP TABLE " + table));
+  VLMA_RETURN_IF_ERROR(db.Exec("ALTER TABLE " + rebuilt + " RENAME TO " + table));
+  for (const std::string& i : indexes) VLMA_RETURN_IF_ERROR(db.Exec(i));
+  return Status::Ok();
+}
+
+/// v5 data step: rebuilds sessions and jobs with AUTOINCREMENT (the sequence starts above
+/// every id the file still mentions, so ids of sessions deleted before the migration are
+/// not handed out again either) and the alignment tables with the foreign key on
+/// reference_session_id (rows pointing at deleted sessions are dropped first: they are
+/// the dangling references this version makes impossible).
+Status RebuildForV5(Database& db) {
+  constexpr const char* kRefFrom = "reference_session_id INTEGER NOT NULL,";
+  constexpr const char* kRefTo =
+      "reference_session_id INTEGER NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,";
+  constexpr const char* kIdFrom = "id INTEGER PRIMARY KEY,";
+  constexpr const char* kIdTo = "id INTEGER PRIMARY KEY AUTOINCREMENT,";
+  VLMA_ASSIGN_OR_RETURN(
+      const std::int64_t max_session_id,
+      db.QueryInt("SELECT max(coalesce((SELECT max(id) FROM sessions), 0),"
+                  " coalesce((SELECT max(reference_session_id) FROM alignment_relative), 0),"
+                  " coalesce((SELECT max(reference_session_id) FROM alignment_matches), 0),"
+                  " coalesce((SELECT max(frame_session_id) FROM assets), 0))"));
+  VLMA_ASSIGN_OR_RETURN(const std::int64_t max_job_id, db.QueryInt("SELECT coalesce(max(id), 0) FROM jobs"));
+  for (const char* t : {"alignment_relative", "alignment_matches"}) {
+    VLMA_RETURN_IF_ERROR(
+        db.Exec(std::string("DELETE FROM ") + t + " WHERE reference_session_id NOT IN (SELECT id FROM sessions)"));
+  }
+  VLMA_RETURN_IF_ERROR(RebuildTable(db, "sessions", {{kIdFrom, kIdTo}}));
+  VLMA_RETURN_IF_ERROR(RebuildTable(db, "jobs", {{kIdFrom, kIdTo}}));
+  VLMA_RETURN_IF_ERROR(RebuildTable(db, "alignment_relative", {{kRefFrom, kRefTo}}));
+  VLMA_RETURN_IF_ERROR(RebuildTable(db, "alignment_matches", {{kRefFrom, kRefTo}}));
+  // sqlite_sequence has no key on name: replace the rows the copies made.
+  VLMA_RETURN_IF_ERROR(db.Exec("DELETE FROM sqlite_sequence WHERE name IN ('sessions', 'jobs')"));
+  VLMA_ASSIGN_OR_RETURN(Statement seq, db.Prepare("INSERT INTO sqlite_sequence (name, seq) VALUES (?, ?)"));
+  VLMA_RETURN_IF_ERROR(seq.Bind(1, "sessions").Bind(2, max_session_id).Run());
+  VLMA_RETURN_IF_ERROR(seq.Bind(1, "jobs").Bind(2, max_job_id).Run());
+  return Status::Ok();
+}
+
 /// v3 data step: the fingerprint of every vocabulary stored before the column existed.
 Status FillVocabularyFingerprints(Database& db) {
   VLMA_ASSIGN_OR_RETURN(Statement select,
@@ -194,13 +305,15 @@ Status FillVocabularyFingerprints(Database& db) {
   return Status::Ok();
 }
 
-constexpr std::array<Migration, 4> kMigrations = {{
-    {1, "core tables: assets, sessions, keyframes, scans, alignments", kV1CoreTables, nullptr},
-    {2, "jobs and uploads", kV2JobsUploads, nullptr},
+constexpr std::array<Migration, 5> kMigrations = {{
+    {1, "core tables: assets, sessions, keyframes, scans, alignments", kV1CoreTables, nullptr, false},
+    {2, "jobs and uploads", kV2JobsUploads, nullptr, false},
     {3, "vocabulary fingerprints; keyframe position and session order indexes", kV3FingerprintsIndexes,
-     &FillVocabularyFingerprints},
+     &FillVocabularyFingerprints, false},
     {4, "asset display name and description; the job that made an alignment; depth-guess figures of matches",
-     kV4TextsJobsDepth, nullptr},
+     kV4TextsJobsDepth, nullptr, false},
+    {5, "ids never reused, foreign keys on references, API tokens and the audit log", kV5TokensAudit, &RebuildForV5,
+     true},
 }};
 
 }  // namespace
@@ -216,22 +329,15 @@ Status CheckApplicationId(Database& db, const std::filesystem::path& path) {
 std::span<const Migration> Migrations() { return kMigrations; }
 int LatestSchemaVersion() { return kMigrations.back().version; }
 
-Status MigrateSchema(Database& db, int target_version, const std::filesystem::path& path) {
-  const int latest = LatestSchemaVersion();
-  const int target = target_version <= 0 ? latest : target_version;
-  if (target > latest) {
-    return InvalidArgument("schema version " + std::to_string(target) + " requested, this build knows " +
-                           std::to_string(latest));
-  }
+namespace {
+
+/// The steps after `current` up to `target`, in one transaction.
+Status ApplyMigrations(Database& db, std::int64_t current, int target, const std::filesystem::path& path,
+                       bool rebuilds) {
   VLMA_ASSIGN_OR_RETURN(Transaction tx, Transaction::Begin(db, Transaction::Kind::kWrite));
   VLMA_RETURN_IF_ERROR(CheckApplicationId(db, path));
-  VLMA_ASSIGN_OR_RETURN(const std::int64_t current, db.QueryInt("PRAGMA user_version"));
-  if (current > target) {
-    return FailedPrecondition("archive '" + path.string() + "' has schema version " + std::to_string(current) +
-                              ", newer than the version " + std::to_string(target) +
-                              " this build supports; upgrade vlma to open it");
-  }
-  if (current == target) return tx.Commit();
+  VLMA_ASSIGN_OR_RETURN(const std::int64_t now, db.QueryInt("PRAGMA user_version"));
+  if (now != current) return Unavailable("archive '" + path.string() + "' was migrated by another process meanwhile");
   if (current == 0) {
     VLMA_RETURN_IF_ERROR(db.Exec("PRAGMA application_id = " + std::to_string(kApplicationId)));
   }
@@ -241,8 +347,45 @@ Status MigrateSchema(Database& db, int target_version, const std::filesystem::pa
     VLMA_RETURN_IF_ERROR(db.Exec(m.sql).WithContext(context));
     if (m.fixup != nullptr) VLMA_RETURN_IF_ERROR(m.fixup(db).WithContext(context));
   }
+  if (rebuilds) {
+    VLMA_ASSIGN_OR_RETURN(Statement check, db.Prepare("PRAGMA foreign_key_check"));
+    VLMA_ASSIGN_OR_RETURN(const bool violation, check.Step());
+    if (violation) {
+      return DataLoss("archive '" + path.string() + "': after the migration table " + check.Text(0) + " row " +
+                      std::to_string(check.Int(1)) + " references a missing row of " + check.Text(2));
+    }
+  }
   VLMA_RETURN_IF_ERROR(db.Exec("PRAGMA user_version = " + std::to_string(target)));
   return tx.Commit();
+}
+
+}  // namespace
+
+Status MigrateSchema(Database& db, int target_version, const std::filesystem::path& path) {
+  const int latest = LatestSchemaVersion();
+  const int target = target_version <= 0 ? latest : target_version;
+  if (target > latest) {
+    return InvalidArgument("schema version " + std::to_string(target) + " requested, this build knows " +
+                           std::to_string(latest));
+  }
+  VLMA_RETURN_IF_ERROR(CheckApplicationId(db, path));
+  for (int attempt = 0;; ++attempt) {
+    VLMA_ASSIGN_OR_RETURN(const std::int64_t current, db.QueryInt("PRAGMA user_version"));
+    if (current > target) {
+      return FailedPrecondition("archive '" + path.string() + "' has schema version " + std::to_string(current) +
+                                ", newer than the version " + std::to_string(target) +
+                                " this build supports; upgrade vlma to open it");
+    }
+    if (current == target) return db.Exec("PRAGMA foreign_keys = ON");
+    bool rebuilds = false;
+    for (const Migration& m : kMigrations) rebuilds |= m.version > current && m.version <= target && m.rebuilds_tables;
+    // PRAGMA foreign_keys is a no-op inside a transaction: switch it around the migration.
+    VLMA_RETURN_IF_ERROR(db.Exec(rebuilds ? "PRAGMA foreign_keys = OFF" : "PRAGMA foreign_keys = ON"));
+    Status s = ApplyMigrations(db, current, target, path, rebuilds);
+    VLMA_RETURN_IF_ERROR(db.Exec("PRAGMA foreign_keys = ON"));
+    if (s.code() == StatusCode::kUnavailable && attempt < 3) continue;  // another opener migrated first
+    return s;
+  }
 }
 
 }  // namespace vlma::storage_internal

@@ -21,6 +21,10 @@ struct Migration {
   const char* sql = "";          ///< run with sqlite3_exec (several statements)
   /// Optional data step after `sql` (e.g. fill a new column), same transaction.
   Status (*fixup)(Database& db) = nullptr;
+  /// The step rebuilds tables (SQLite's "12-step" ALTER procedure): foreign key enforcement
+  /// is switched off around the migration transaction (a DROP TABLE would otherwise run the
+  /// ON DELETE CASCADE actions) and PRAGMA foreign_key_check must pass before it commits.
+  bool rebuilds_tables = false;
 };
 
 /// Every step, versions 1, 2, ... in order.
@@ -35,7 +39,8 @@ Status CheckApplicationId(Database& db, const std::filesystem::path& path);
 /// applies the missing steps in ONE write transaction (all or nothing), re-reading the
 /// version inside it so concurrent openers migrate once. FAILED_PRECONDITION naming both
 /// versions when the file is newer than this build (or newer than target_version), or
-/// when the file is a SQLite database that is not a vlma archive.
+/// when the file is a SQLite database that is not a vlma archive. Leaves PRAGMA
+/// foreign_keys ON.
 Status MigrateSchema(Database& db, int target_version, const std::filesystem::path& path);
 
 }  // namespace vlma::storage_internal

@@ -1,5 +1,6 @@
 #include "storage/sqlite_db.h"
 
+#include <cerrno>
 #include <utility>
 
 namespace vlma::storage_internal {
@@ -36,6 +37,14 @@ StatusCode CodeFor(int rc) {
 }  // namespace
 
 Status SqliteError(sqlite3* db, int rc, std::string_view what) {
+  // A full disk (SQLITE_FULL, or an I/O error whose errno is ENOSPC / EDQUOT) is told
+  // apart from other failures: nothing was written, and the same call succeeds once there
+  // is space again. The message names no path.
+  const int sys = db != nullptr ? sqlite3_system_errno(db) : 0;
+  if ((rc & 0xFF) == SQLITE_FULL || ((rc & 0xFF) == SQLITE_IOERR && (sys == ENOSPC || sys == EDQUOT))) {
+    return Status(StatusCode::kResourceExhausted,
+                  std::string(kDiskFullPrefix) + "the archive database cannot grow (" + std::string(what) + ")");
+  }
   std::string message = "sqlite: " + std::string(what) + ": ";
   message += db != nullptr ? sqlite3_errmsg(db) : sqlite3_errstr(rc);
   message += " (code " + std::to_string(rc) + ")";
@@ -139,9 +148,10 @@ std::vector<std::uint8_t> Statement::Blob(int col) const {
 
 // ---------------------------------------------------------------- Database
 
-Result<std::unique_ptr<Database>> Database::Open(const std::filesystem::path& path, bool create) {
+Result<std::unique_ptr<Database>> Database::Open(const std::filesystem::path& path, bool create, bool read_only) {
   sqlite3* db = nullptr;
-  const int flags = SQLITE_OPEN_READWRITE | (create ? SQLITE_OPEN_CREATE : 0) | SQLITE_OPEN_NOMUTEX;
+  const int flags = (read_only ? SQLITE_OPEN_READONLY : SQLITE_OPEN_READWRITE | (create ? SQLITE_OPEN_CREATE : 0)) |
+                    SQLITE_OPEN_NOMUTEX;
   const int rc = sqlite3_open_v2(path.c_str(), &db, flags, nullptr);
   if (rc != SQLITE_OK) {
     Status s = SqliteError(db, rc, "cannot open '" + path.string() + "'");

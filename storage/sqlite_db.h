@@ -5,6 +5,8 @@
 ///   constraint UNIQUE/PRIMARY KEY -> ALREADY_EXISTS, other constraints -> FAILED_PRECONDITION,
 ///   BUSY/LOCKED -> UNAVAILABLE, CORRUPT/NOTADB -> DATA_LOSS, FULL -> RESOURCE_EXHAUSTED,
 ///   CANTOPEN -> NOT_FOUND, anything else -> INTERNAL; messages carry sqlite3_errmsg.
+///   A full disk (SQLITE_FULL, or SQLITE_IOERR with errno ENOSPC/EDQUOT) is
+///   RESOURCE_EXHAUSTED with a message starting with kDiskFullPrefix (core/status.h).
 /// Not thread-safe: the owner (Archive::Impl) serialises every use with its mutex.
 
 #include <sqlite3.h>
@@ -74,8 +76,9 @@ class Statement {
 
 class Database {
  public:
-  /// Opens (creating when `create`) the file read-write.
-  static Result<std::unique_ptr<Database>> Open(const std::filesystem::path& path, bool create);
+  /// Opens (creating when `create`) the file read-write, or read-only when `read_only`.
+  static Result<std::unique_ptr<Database>> Open(const std::filesystem::path& path, bool create,
+                                                bool read_only = false);
   ~Database();
   Database(const Database&) = delete;
   Database& operator=(const Database&) = delete;

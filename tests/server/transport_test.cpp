@@ -660,7 +660,8 @@ TEST(StatusMap, HttpAndVlmaConversions) {
        {StatusCode::kOk, StatusCode::kCancelled, StatusCode::kInvalidArgument,
         StatusCode::kNotFound, StatusCode::kAlreadyExists, StatusCode::kFailedPrecondition,
         StatusCode::kOutOfRange, StatusCode::kResourceExhausted, StatusCode::kDataLoss,
-        StatusCode::kUnavailable, StatusCode::kInternal}) {
+        StatusCode::kUnavailable, StatusCode::kInternal, StatusCode::kUnauthenticated,
+        StatusCode::kPermissionDenied}) {
     const Status s(c, c == StatusCode::kOk ? "" : "m");
     const grpc::Status g = ToGrpcStatus(s);
     EXPECT_STREQ(GrpcCodeName(g.error_code()), StatusCodeName(c));
