@@ -1,3 +1,4 @@
+find_package(OpenSSL REQUIRED)
 # vlma_transport: the gRPC server set-up, the generic REST gateway over the HTTP server
 # (cpp-httplib), /healthz, /metrics and the metrics registry. The service logic (engine,
 # storage) lives in other targets and is handed in as a grpc::Service.
@@ -8,6 +9,8 @@ find_package(PkgConfig REQUIRED)
 pkg_check_modules(CPPHTTPLIB REQUIRED IMPORTED_TARGET GLOBAL cpp-httplib)
 
 add_library(vlma_transport
+  http_policy.cpp
+  http_server.cpp
   metrics.cpp
   status_map.cpp
   rest_fields.cpp
@@ -16,9 +19,11 @@ add_library(vlma_transport
   rest_stream.cpp
   transport.cpp)
 target_include_directories(vlma_transport PUBLIC ${PROJECT_SOURCE_DIR})
+# httplib is PUBLIC: transport.h hands an httplib::Server to route hooks, and its class
+# layout depends on the Cflags.
 target_link_libraries(vlma_transport
-  PUBLIC vlma_core vlma_proto gRPC::grpc++
-  PRIVATE gRPC::grpc++_reflection PkgConfig::CPPHTTPLIB)
+  PUBLIC vlma_core vlma_proto gRPC::grpc++ PkgConfig::CPPHTTPLIB
+  PRIVATE gRPC::grpc++_reflection OpenSSL::SSL OpenSSL::Crypto)
 
 # vlma_ingest: engine glue of the archive (session -> archive rows, archive -> engine
 # inputs, alignment against every placed session of an asset). No gRPC here.
@@ -36,11 +41,13 @@ target_link_libraries(vlma_ingest
 find_package(OpenSSL REQUIRED)
 find_package(ZLIB REQUIRED)
 add_library(vlma_service
+  auth.cpp
   convert.cpp
   files.cpp
   jobs.cpp
   queries.cpp
   service.cpp
+  service_access.cpp
   tar.cpp
   uploads.cpp)
 target_include_directories(vlma_service PUBLIC ${PROJECT_SOURCE_DIR})
@@ -50,3 +57,6 @@ target_link_libraries(vlma_service
 
 add_executable(vlma-server main.cpp)
 target_link_libraries(vlma-server PRIVATE vlma_service)
+# CLI11 (libcli11-dev) is header-only.
+find_path(VLMA_CLI11_INCLUDE CLI/CLI.hpp REQUIRED)
+target_include_directories(vlma-server SYSTEM PRIVATE ${VLMA_CLI11_INCLUDE})

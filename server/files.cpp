@@ -13,8 +13,11 @@ namespace {
 
 namespace fs = std::filesystem;
 
+/// A full disk (ENOSPC, EDQUOT) is DiskFull without the path; anything else INTERNAL naming it.
 Status Errno(const std::string& what, const fs::path& path) {
-  return Internal(what + " " + path.string() + ": " + std::strerror(errno));
+  const int e = errno;
+  if (e == ENOSPC || e == EDQUOT) return DiskFull("no space left on the data volume (" + what + " a file)");
+  return Internal(what + " " + path.string() + ": " + std::strerror(e));
 }
 
 /// Closes the descriptor on scope exit.
@@ -77,10 +80,29 @@ Status FsyncFile(const fs::path& path) {
   return Status::Ok();
 }
 
-Status WriteAt(const fs::path& path, std::uint64_t offset, std::string_view data) {
+Status WriteAt(const fs::path& path, std::uint64_t offset, std::string_view data, bool durable,
+               std::uint64_t* fail_after_bytes) {
   Fd f{::open(path.c_str(), O_WRONLY | O_CREAT | O_CLOEXEC, 0644)};
   if (f.fd < 0) return Errno("cannot open", path);
-  return WriteAll(f.fd, data, offset, path);
+  if (fail_after_bytes != nullptr) {  // testing: the disk fills after this many more bytes
+    if (data.size() > *fail_after_bytes) {
+      VLMA_RETURN_IF_ERROR(WriteAll(f.fd, data.substr(0, static_cast<size_t>(*fail_after_bytes)), offset, path));
+      *fail_after_bytes = 0;
+      errno = ENOSPC;
+      return Errno("cannot write", path);
+    }
+    *fail_after_bytes -= data.size();
+  }
+  VLMA_RETURN_IF_ERROR(WriteAll(f.fd, data, offset, path));
+  if (durable && ::fdatasync(f.fd) != 0) return Errno("cannot fsync", path);
+  return Status::Ok();
+}
+
+Result<std::uint64_t> FreeBytes(const fs::path& dir) {
+  std::error_code ec;
+  const fs::space_info space = fs::space(dir, ec);
+  if (ec) return Internal("cannot read the free space of " + dir.string() + ": " + ec.message());
+  return static_cast<std::uint64_t>(space.available);
 }
 
 }  // namespace vlma::server

@@ -1,5 +1,7 @@
 #pragma once
 /// Small durable-file helpers of vlma-server (POSIX). Reentrant; no shared state.
+/// Errors: a full disk (ENOSPC, EDQUOT) is RESOURCE_EXHAUSTED "disk full: ..." (core
+/// status.h DiskFull) without the path; other failures INTERNAL naming it.
 
 #include <cstdint>
 #include <filesystem>
@@ -21,7 +23,13 @@ Result<std::string> ReadWholeFile(const std::filesystem::path& path);
 /// fsync of an existing file (its data and size). INTERNAL naming the path.
 Status FsyncFile(const std::filesystem::path& path);
 
-/// Writes `data` at byte `offset` of an existing file (pwrite, no fsync). INTERNAL.
-Status WriteAt(const std::filesystem::path& path, std::uint64_t offset, std::string_view data);
+/// Writes `data` at byte `offset` of a file (created if missing; pwrite), then fdatasync
+/// when `durable`. `fail_after_bytes` (testing): when set, the write fails as on a full
+/// disk once that many more bytes were written (the count is decremented).
+Status WriteAt(const std::filesystem::path& path, std::uint64_t offset, std::string_view data, bool durable = false,
+               std::uint64_t* fail_after_bytes = nullptr);
+
+/// Bytes an unprivileged process may still write on the file system of `dir` (statvfs).
+Result<std::uint64_t> FreeBytes(const std::filesystem::path& dir);
 
 }  // namespace vlma::server

@@ -1,6 +1,7 @@
 #include "server/queries.h"
 
 #include <algorithm>
+#include <charconv>
 #include <cmath>
 #include <cstring>
 #include <map>
@@ -68,15 +69,7 @@ class Frame {
       f.spline_ = std::move(*s);
       return f;
     }
-    if (frame.rfind("session:", 0) != 0) {
-      return InvalidArgument("frame '" + frame + "' is unknown (expected asset, session or session:<id>)");
-    }
-    const std::string digits = frame.substr(8);
-    char* end = nullptr;
-    const long long other_id = std::strtoll(digits.c_str(), &end, 10);
-    if (digits.empty() || !end || *end != '\0' || other_id <= 0) {
-      return InvalidArgument("frame '" + frame + "': '" + digits + "' is not a session id");
-    }
+    VLMA_ASSIGN_OR_RETURN(const std::int64_t other_id, FrameSessionId(frame));
     VLMA_ASSIGN_OR_RETURN(const SessionRecord other, archive.GetSession(other_id));
     if (other.asset_id != target.asset_id) {
       return InvalidArgument("frame '" + frame + "': " + SessionName(other_id) + " belongs to another asset");
@@ -109,6 +102,24 @@ class Frame {
   std::vector<Pose> other_inv_;         ///< inv(T_asset_other) at the other's samples
   std::shared_ptr<const KdTree> tree_;  ///< the other's asset-frame positions
 };
+
+}  // namespace
+
+Result<std::int64_t> FrameSessionId(const std::string& frame) {
+  if (frame.empty() || frame == "asset" || frame == "session") return std::int64_t{0};
+  if (frame.rfind("session:", 0) != 0) {
+    return InvalidArgument("frame '" + frame + "' is unknown (expected asset, session or session:<id>)");
+  }
+  const std::string digits = frame.substr(8);
+  std::int64_t id = 0;
+  const auto [end, ec] = std::from_chars(digits.data(), digits.data() + digits.size(), id);
+  if (digits.empty() || ec != std::errc() || end != digits.data() + digits.size() || id <= 0) {
+    return InvalidArgument("frame '" + frame + "': '" + digits + "' is not a session id (1 to 2^63-1)");
+  }
+  return id;
+}
+
+namespace {
 
 v1::SplineParameters ToProto(const SE3SplineParameters& p) {
   v1::SplineParameters out;
@@ -286,6 +297,10 @@ Result<v1::ExportTrajectoryResponse> ExportTrajectory(Archive& archive, const v1
 Result<PlyMap> BuildMapPly(Archive& archive, const v1::ExportMapRequest& request, double default_voxel_m,
                            const std::function<bool()>& cancelled) {
   if (request.session_id() <= 0) return InvalidArgument("session_id is required (> 0)");
+  if (!std::isfinite(request.voxel_m())) {
+    return InvalidArgument("voxel_m must be a finite number of metres (<= 0 for the server default), got " +
+                           std::to_string(request.voxel_m()));
+  }
   const double voxel = request.voxel_m() > 0 ? request.voxel_m() : default_voxel_m;
   if (!std::isfinite(voxel) || voxel < 0.01 || voxel > 100.0) {
     return InvalidArgument("voxel_m must be in [0.01, 100] m, got " + std::to_string(request.voxel_m()));

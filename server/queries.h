@@ -30,6 +30,11 @@ namespace vlma::server {
 /// which has none stored). NOT_FOUND when the session has no alignment yet.
 Result<v1::Alignment> BuildAlignment(Archive& archive, std::int64_t session_id);
 
+/// The session id of an export frame "session:<id>" (decimal, 1..2^63-1); 0 for "asset",
+/// "session" and "". INVALID_ARGUMENT naming the frame otherwise (unknown names, ids that
+/// are not numbers or out of range).
+Result<std::int64_t> FrameSessionId(const std::string& frame);
+
 Result<v1::ExportTrajectoryResponse> ExportTrajectory(Archive& archive, const v1::ExportTrajectoryRequest& request);
 
 /// A binary little-endian PLY (x y z float32) of every scan of the session placed with

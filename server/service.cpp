@@ -8,6 +8,7 @@
 #include "server/convert.h"
 #include "server/files.h"
 #include "server/queries.h"
+#include "server/service_internal.h"
 #include "server/status_map.h"
 
 namespace vlma::server {
@@ -30,20 +31,18 @@ namespace {
 
 constexpr const char* kUploadIdMetadata = "x-vlma-upload-id";
 
-/// Evaluates a Result<T> expression into `lhs` or returns its status as a grpc::Status.
-#define VLMA_GRPC_ASSIGN_OR_RETURN(lhs, expr) \
-  VLMA_GRPC_ASSIGN_OR_RETURN_IMPL_(VLMA_CONCAT_(vlma_grpc_result_, __LINE__), lhs, expr)
-#define VLMA_GRPC_ASSIGN_OR_RETURN_IMPL_(tmp, lhs, expr) \
-  auto tmp = (expr);                                     \
-  if (!tmp.ok()) return ToGrpcStatus(tmp.status());      \
-  lhs = std::move(tmp).value()
-#define VLMA_GRPC_RETURN_IF_ERROR(expr)                        \
-  do {                                                         \
-    const ::vlma::Status vlma_grpc_status_ = (expr);           \
-    if (!vlma_grpc_status_.ok()) return ToGrpcStatus(vlma_grpc_status_); \
-  } while (0)
-
 grpc::Status Invalid(const std::string& m) { return {grpc::StatusCode::INVALID_ARGUMENT, m}; }
+
+/// An export frame "session:<id>" must name a session the caller may see (its own asset's,
+/// else the id is answered as unknown).
+Status CheckFrameVisible(Authorizer& auth, grpc::ServerContext* ctx, const Principal& p, const std::string& frame) {
+  const Result<std::int64_t> other = FrameSessionId(frame);
+  if (!other.ok() || *other == 0) return Status::Ok();  // the query answers bad frames
+  return auth.CheckSession(ctx, p, *other);
+}
+
+/// The request UploadSession authorizes with (its real one is the stream's first message).
+const v1::UploadSessionRequest kNoRequest;
 
 Status RequireId(std::int64_t id, const std::string& field) {
   if (id <= 0) return InvalidArgument(field + " is required (> 0), got " + std::to_string(id));
@@ -96,6 +95,7 @@ Status ServerOptions::Validate() const {
   }
   if (progress_interval.count() < 0) return InvalidArgument("ServerOptions.progress_interval must be >= 0");
   if (watch_poll.count() <= 0) return InvalidArgument("ServerOptions.watch_poll must be > 0");
+  if (max_streams < 1) return InvalidArgument("ServerOptions.max_streams must be >= 1");
   VLMA_RETURN_IF_ERROR(pipeline.Validate().WithContext("ServerOptions.pipeline"));
   IngestOptions ingest_with_pipeline = ingest;
   ingest_with_pipeline.pipeline = pipeline;
@@ -114,12 +114,25 @@ Result<std::unique_ptr<AlignmentServiceImpl>> AlignmentServiceImpl::Create(const
   fs::create_directories(options.data_dir, ec);
   if (ec) return Internal("cannot create the data directory " + options.data_dir.string() + ": " + ec.message());
   VLMA_ASSIGN_OR_RETURN(s->archive_, Archive::Open(options.data_dir / "archive.db", options.archive));
+  ArchiveOptions access = options.archive;
+  access.busy_timeout_ms = std::max(access.busy_timeout_ms, 60000);  // an audit row waits out a long ingest
+  VLMA_ASSIGN_OR_RETURN(s->access_archive_, Archive::Open(options.data_dir / "archive.db", access));
+  s->authorizer_ = std::make_unique<Authorizer>(s->access_archive_.get(), s->archive_.get(), options.auth);
+  std::vector<std::string> paths;  // longest first: the canonical and the given spelling
+  for (const fs::path& p : {fs::weakly_canonical(options.data_dir, ec), fs::absolute(options.data_dir, ec), options.data_dir}) {
+    if (p.is_absolute() && p.string().size() > 1) paths.push_back(p.string());  // (never a bare word)
+  }
+  std::sort(paths.begin(), paths.end(), [](const std::string& a, const std::string& b) { return a.size() > b.size(); });
+  s->authorizer_->SetRedactedPaths(paths);
 
   UploadOptions u;
   u.data_dir = options.data_dir;
   u.max_upload_bytes = options.max_upload_bytes;
   u.max_chunk_bytes = options.max_chunk_bytes;
   u.expiry = options.upload_expiry;
+  u.max_staging_bytes = options.max_staging_bytes;
+  u.max_staging_bytes_per_asset = options.max_staging_bytes_per_asset;
+  u.min_free_bytes = options.min_free_bytes;
   u.tar = options.tar;
   u.load = options.load;
   u.ingest = options.ingest;
@@ -164,6 +177,19 @@ Status AlignmentServiceImpl::RegisterMetrics(MetricsRegistry* registry) {
   });
 }
 
+Result<std::shared_ptr<void>> AlignmentServiceImpl::TakeStreamSlot(const char* what) {
+  std::lock_guard lock(streams_mu_);
+  if (streams_ >= options_.max_streams) {
+    return ResourceExhausted(std::string(what) + ": the server already serves " + std::to_string(streams_) +
+                             " long-lived streams (its limit); retry later or poll GetJob");
+  }
+  ++streams_;
+  return std::shared_ptr<void>(nullptr, [this](void*) {
+    std::lock_guard release(streams_mu_);
+    --streams_;
+  });
+}
+
 Result<v1::Asset> AlignmentServiceImpl::DescribeAsset(const AssetRecord& asset) {
   return ToProto(asset);
 }
@@ -183,7 +209,8 @@ Result<v1::Session> AlignmentServiceImpl::DescribeSession(std::int64_t session_i
 
 // ---------------------------------------------------------------- assets
 
-grpc::Status AlignmentServiceImpl::CreateAsset(grpc::ServerContext*, const v1::CreateAssetRequest* r, v1::Asset* out) {
+grpc::Status AlignmentServiceImpl::CreateAsset(grpc::ServerContext* ctx, const v1::CreateAssetRequest* r, v1::Asset* out) {
+  VLMA_AUTHORIZE(ctx, r);
   VLMA_GRPC_RETURN_IF_ERROR(ValidateAssetName(r->name(), "name"));
   if (r->display_name().size() > 256) return Invalid("display_name is longer than 256 bytes");
   if (r->description().size() > 16384) return Invalid("description is longer than 16 KiB");
@@ -197,13 +224,15 @@ grpc::Status AlignmentServiceImpl::CreateAsset(grpc::ServerContext*, const v1::C
   return grpc::Status::OK;
 }
 
-grpc::Status AlignmentServiceImpl::ListAssets(grpc::ServerContext*, const v1::ListAssetsRequest* r,
+grpc::Status AlignmentServiceImpl::ListAssets(grpc::ServerContext* ctx, const v1::ListAssetsRequest* r,
                                               v1::ListAssetsResponse* out) {
+  VLMA_AUTHORIZE(ctx, r);
   VLMA_GRPC_ASSIGN_OR_RETURN(const std::string after, TokenBody(r->page_token(), 'a'));
   const size_t limit = PageSize(r->page_size(), options_);
   VLMA_GRPC_ASSIGN_OR_RETURN(const std::vector<AssetRecord> assets, archive_->ListAssets());
   for (const AssetRecord& a : assets) {
     if (!after.empty() && a.name <= after) continue;
+    if (!principal.CanSee(a.name)) continue;
     if (static_cast<size_t>(out->assets_size()) == limit) {
       out->set_next_page_token("a" + out->assets(out->assets_size() - 1).name());
       break;
@@ -213,7 +242,8 @@ grpc::Status AlignmentServiceImpl::ListAssets(grpc::ServerContext*, const v1::Li
   return grpc::Status::OK;
 }
 
-grpc::Status AlignmentServiceImpl::GetAsset(grpc::ServerContext*, const v1::GetAssetRequest* r, v1::Asset* out) {
+grpc::Status AlignmentServiceImpl::GetAsset(grpc::ServerContext* ctx, const v1::GetAssetRequest* r, v1::Asset* out) {
+  VLMA_AUTHORIZE(ctx, r);
   if (r->name().empty()) return Invalid("name is required");
   VLMA_GRPC_RETURN_IF_ERROR(ValidateArchiveName(r->name(), "name"));
   Result<AssetRecord> asset = archive_->FindAsset(r->name());
@@ -227,13 +257,15 @@ grpc::Status AlignmentServiceImpl::GetAsset(grpc::ServerContext*, const v1::GetA
 
 // ---------------------------------------------------------------- uploads
 
-grpc::Status AlignmentServiceImpl::BeginUpload(grpc::ServerContext*, const v1::BeginUploadRequest* r, v1::Upload* out) {
+grpc::Status AlignmentServiceImpl::BeginUpload(grpc::ServerContext* ctx, const v1::BeginUploadRequest* r, v1::Upload* out) {
+  VLMA_AUTHORIZE(ctx, r);
   VLMA_GRPC_ASSIGN_OR_RETURN(*out, uploads_->Begin(*r));
   return grpc::Status::OK;
 }
 
-grpc::Status AlignmentServiceImpl::UploadChunk(grpc::ServerContext*, const v1::UploadChunkRequest* r,
+grpc::Status AlignmentServiceImpl::UploadChunk(grpc::ServerContext* ctx, const v1::UploadChunkRequest* r,
                                                v1::UploadChunkResponse* out) {
+  VLMA_AUTHORIZE(ctx, r);
   VLMA_GRPC_RETURN_IF_ERROR(RequireId(r->upload_id(), "upload_id"));
   const std::optional<std::uint32_t> crc = r->has_crc32() ? std::optional<std::uint32_t>(r->crc32()) : std::nullopt;
   VLMA_GRPC_ASSIGN_OR_RETURN(const std::int64_t received, uploads_->Chunk(r->upload_id(), r->offset(), r->data(), crc));
@@ -242,14 +274,16 @@ grpc::Status AlignmentServiceImpl::UploadChunk(grpc::ServerContext*, const v1::U
   return grpc::Status::OK;
 }
 
-grpc::Status AlignmentServiceImpl::GetUpload(grpc::ServerContext*, const v1::GetUploadRequest* r, v1::Upload* out) {
+grpc::Status AlignmentServiceImpl::GetUpload(grpc::ServerContext* ctx, const v1::GetUploadRequest* r, v1::Upload* out) {
+  VLMA_AUTHORIZE(ctx, r);
   VLMA_GRPC_RETURN_IF_ERROR(RequireId(r->upload_id(), "upload_id"));
   VLMA_GRPC_ASSIGN_OR_RETURN(*out, uploads_->Get(r->upload_id()));
   return grpc::Status::OK;
 }
 
-grpc::Status AlignmentServiceImpl::CommitUpload(grpc::ServerContext*, const v1::CommitUploadRequest* r,
+grpc::Status AlignmentServiceImpl::CommitUpload(grpc::ServerContext* ctx, const v1::CommitUploadRequest* r,
                                                 v1::Session* out) {
+  VLMA_AUTHORIZE(ctx, r);
   VLMA_GRPC_RETURN_IF_ERROR(RequireId(r->upload_id(), "upload_id"));
   VLMA_GRPC_ASSIGN_OR_RETURN(const v1::Upload upload, uploads_->Commit(r->upload_id()));
   VLMA_GRPC_ASSIGN_OR_RETURN(*out, DescribeSession(upload.session_id()));
@@ -259,15 +293,18 @@ grpc::Status AlignmentServiceImpl::CommitUpload(grpc::ServerContext*, const v1::
 grpc::Status AlignmentServiceImpl::UploadSession(grpc::ServerContext* ctx,
                                                  grpc::ServerReader<v1::UploadSessionRequest>* reader,
                                                  v1::UploadSessionResponse* out) {
+  VLMA_AUTHORIZE(ctx, &kNoRequest);
   v1::UploadSessionRequest msg;
   if (!reader->Read(&msg)) {
     return Invalid("empty UploadSession stream: the first message must be `begin` or `resume_upload_id`");
   }
   v1::Upload upload;
   if (msg.has_begin()) {
+    VLMA_GRPC_RETURN_IF_ERROR(authorizer_->CheckAsset(ctx, principal, msg.begin().asset()));
     VLMA_GRPC_ASSIGN_OR_RETURN(upload, uploads_->Begin(msg.begin()));
   } else if (msg.kind_case() == v1::UploadSessionRequest::kResumeUploadId) {
     VLMA_GRPC_RETURN_IF_ERROR(RequireId(msg.resume_upload_id(), "resume_upload_id"));
+    VLMA_GRPC_RETURN_IF_ERROR(authorizer_->CheckUpload(ctx, principal, msg.resume_upload_id()));
     VLMA_GRPC_ASSIGN_OR_RETURN(upload, uploads_->Get(msg.resume_upload_id()));
     if (upload.state() != v1::UPLOAD_STATE_RECEIVING) {
       return {grpc::StatusCode::FAILED_PRECONDITION,
@@ -307,14 +344,16 @@ grpc::Status AlignmentServiceImpl::UploadSession(grpc::ServerContext* ctx,
 
 // ---------------------------------------------------------------- sessions
 
-grpc::Status AlignmentServiceImpl::GetSession(grpc::ServerContext*, const v1::GetSessionRequest* r, v1::Session* out) {
+grpc::Status AlignmentServiceImpl::GetSession(grpc::ServerContext* ctx, const v1::GetSessionRequest* r, v1::Session* out) {
+  VLMA_AUTHORIZE(ctx, r);
   VLMA_GRPC_RETURN_IF_ERROR(RequireId(r->session_id(), "session_id"));
   VLMA_GRPC_ASSIGN_OR_RETURN(*out, DescribeSession(r->session_id()));
   return grpc::Status::OK;
 }
 
-grpc::Status AlignmentServiceImpl::ListSessions(grpc::ServerContext*, const v1::ListSessionsRequest* r,
+grpc::Status AlignmentServiceImpl::ListSessions(grpc::ServerContext* ctx, const v1::ListSessionsRequest* r,
                                                 v1::ListSessionsResponse* out) {
+  VLMA_AUTHORIZE(ctx, r);
   if (r->asset().empty()) return Invalid("asset is required");
   VLMA_GRPC_ASSIGN_OR_RETURN(const std::int64_t offset, TokenNumber(r->page_token(), 'o'));
   const size_t limit = PageSize(r->page_size(), options_);
@@ -334,36 +373,18 @@ grpc::Status AlignmentServiceImpl::ListSessions(grpc::ServerContext*, const v1::
   return grpc::Status::OK;
 }
 
-grpc::Status AlignmentServiceImpl::DeleteSession(grpc::ServerContext*, const v1::DeleteSessionRequest* r,
+grpc::Status AlignmentServiceImpl::DeleteSession(grpc::ServerContext* ctx, const v1::DeleteSessionRequest* r,
                                                  v1::DeleteSessionResponse* out) {
+  VLMA_AUTHORIZE(ctx, r);
   VLMA_GRPC_RETURN_IF_ERROR(RequireId(r->session_id(), "session_id"));
   const std::int64_t id = r->session_id();
-  const std::string name = "session " + std::to_string(id);
   std::lock_guard lock(delete_mu_);
   VLMA_GRPC_ASSIGN_OR_RETURN(const SessionRecord session, archive_->GetSession(id));
   VLMA_GRPC_ASSIGN_OR_RETURN(const AssetRecord asset, archive_->GetAsset(session.asset_id));
-  if (!r->force()) {
-    if (asset.frame_session_id == id) {
-      return {grpc::StatusCode::FAILED_PRECONDITION,
-              name + " is the root of asset '" + asset.name + "' (it defines the asset frame); pass force to delete it"};
-    }
-    VLMA_GRPC_ASSIGN_OR_RETURN(const std::vector<SessionRecord> sessions, archive_->ListSessions(asset.id));
-    std::string users;
-    for (const SessionRecord& s : sessions) {
-      if (s.id == id || s.alignment_state != AlignmentState::kAligned) continue;
-      Result<AlignmentRecord> a = archive_->LoadAlignment(s.id);
-      if (!a.ok()) continue;
-      for (const RelativeTrajectory& rel : a->relative) {
-        if (rel.reference_session_id == id) {
-          users += (users.empty() ? "" : ", ") + std::to_string(s.id);
-          break;
-        }
-      }
-    }
-    if (!users.empty()) {
-      return {grpc::StatusCode::FAILED_PRECONDITION,
-              "session(s) " + users + " were aligned against " + name + "; pass force to delete it anyway"};
-    }
+  if (!r->force() && asset.frame_session_id == id) {
+    return {grpc::StatusCode::FAILED_PRECONDITION, "session " + std::to_string(id) + " ('" + session.name +
+                                                       "') is the root of asset '" + asset.name +
+                                                       "' (it defines the asset frame); pass force to delete it"};
   }
   VLMA_GRPC_RETURN_IF_ERROR(archive_->DeleteSession(id, r->force()));
   out->set_session_id(id);
@@ -372,21 +393,27 @@ grpc::Status AlignmentServiceImpl::DeleteSession(grpc::ServerContext*, const v1:
 
 // ---------------------------------------------------------------- jobs
 
-grpc::Status AlignmentServiceImpl::AlignSession(grpc::ServerContext*, const v1::AlignSessionRequest* r, v1::Job* out) {
+grpc::Status AlignmentServiceImpl::AlignSession(grpc::ServerContext* ctx, const v1::AlignSessionRequest* r, v1::Job* out) {
+  VLMA_AUTHORIZE(ctx, r);
+  for (const std::int64_t ref : r->options().reference_session_ids()) {
+    VLMA_GRPC_RETURN_IF_ERROR(authorizer_->CheckSession(ctx, principal, ref));
+  }
   VLMA_GRPC_ASSIGN_OR_RETURN(const JobRecord job, jobs_->Submit(*r));
   *out = ToProto(job);
   return grpc::Status::OK;
 }
 
-grpc::Status AlignmentServiceImpl::GetJob(grpc::ServerContext*, const v1::GetJobRequest* r, v1::Job* out) {
+grpc::Status AlignmentServiceImpl::GetJob(grpc::ServerContext* ctx, const v1::GetJobRequest* r, v1::Job* out) {
+  VLMA_AUTHORIZE(ctx, r);
   VLMA_GRPC_RETURN_IF_ERROR(RequireId(r->job_id(), "job_id"));
   VLMA_GRPC_ASSIGN_OR_RETURN(const JobRecord job, archive_->GetJob(r->job_id()));
   *out = ToProto(job);
   return grpc::Status::OK;
 }
 
-grpc::Status AlignmentServiceImpl::ListJobs(grpc::ServerContext*, const v1::ListJobsRequest* r,
+grpc::Status AlignmentServiceImpl::ListJobs(grpc::ServerContext* ctx, const v1::ListJobsRequest* r,
                                             v1::ListJobsResponse* out) {
+  VLMA_AUTHORIZE(ctx, r);
   if (r->session_id() < 0) return Invalid("session_id must be >= 0 (0: all sessions)");
   VLMA_GRPC_ASSIGN_OR_RETURN(const std::int64_t before, TokenNumber(r->page_token(), 'j'));
   std::set<JobState> states;
@@ -401,9 +428,17 @@ grpc::Status AlignmentServiceImpl::ListJobs(grpc::ServerContext*, const v1::List
     f.session_id = r->session_id();
   }
   VLMA_GRPC_ASSIGN_OR_RETURN(const std::vector<JobRecord> jobs, archive_->ListJobs(f));
+  std::map<std::int64_t, bool> visible;  // session id -> in the caller's scope
+  const auto can_see = [&](std::int64_t session_id) {
+    if (principal.all_assets) return true;
+    auto [it, fresh] = visible.emplace(session_id, false);
+    if (fresh) it->second = authorizer_->CheckSession(ctx, principal, session_id).ok();
+    return it->second;
+  };
   for (auto it = jobs.rbegin(); it != jobs.rend(); ++it) {  // newest first
     if (before > 0 && it->id >= before) continue;
     if (!states.empty() && !states.count(it->state)) continue;
+    if (!can_see(it->session_id)) continue;
     if (static_cast<size_t>(out->jobs_size()) == limit) {
       out->set_next_page_token("j" + std::to_string(out->jobs(out->jobs_size() - 1).job_id()));
       break;
@@ -413,7 +448,8 @@ grpc::Status AlignmentServiceImpl::ListJobs(grpc::ServerContext*, const v1::List
   return grpc::Status::OK;
 }
 
-grpc::Status AlignmentServiceImpl::CancelJob(grpc::ServerContext*, const v1::CancelJobRequest* r, v1::Job* out) {
+grpc::Status AlignmentServiceImpl::CancelJob(grpc::ServerContext* ctx, const v1::CancelJobRequest* r, v1::Job* out) {
+  VLMA_AUTHORIZE(ctx, r);
   VLMA_GRPC_RETURN_IF_ERROR(RequireId(r->job_id(), "job_id"));
   VLMA_GRPC_ASSIGN_OR_RETURN(const JobRecord job, jobs_->Cancel(r->job_id()));
   *out = ToProto(job);
@@ -422,8 +458,10 @@ grpc::Status AlignmentServiceImpl::CancelJob(grpc::ServerContext*, const v1::Can
 
 grpc::Status AlignmentServiceImpl::WatchJob(grpc::ServerContext* ctx, const v1::WatchJobRequest* r,
                                             grpc::ServerWriter<v1::JobEvent>* writer) {
+  VLMA_AUTHORIZE(ctx, r);
   VLMA_GRPC_RETURN_IF_ERROR(RequireId(r->job_id(), "job_id"));
   const std::int64_t id = r->job_id();
+  VLMA_GRPC_ASSIGN_OR_RETURN(const std::shared_ptr<void> slot, TakeStreamSlot("WatchJob"));
   std::uint64_t seen = jobs_->hub().Sequence();  // before the archive read: no event is missed
   VLMA_GRPC_ASSIGN_OR_RETURN(JobRecord job, archive_->GetJob(id));
   const auto event_of = [](const JobRecord& j) {
@@ -471,20 +509,26 @@ grpc::Status AlignmentServiceImpl::WatchJob(grpc::ServerContext* ctx, const v1::
 
 // ---------------------------------------------------------------- results
 
-grpc::Status AlignmentServiceImpl::GetAlignment(grpc::ServerContext*, const v1::GetAlignmentRequest* r,
+grpc::Status AlignmentServiceImpl::GetAlignment(grpc::ServerContext* ctx, const v1::GetAlignmentRequest* r,
                                                 v1::Alignment* out) {
+  VLMA_AUTHORIZE(ctx, r);
   VLMA_GRPC_ASSIGN_OR_RETURN(*out, BuildAlignment(*archive_, r->session_id()));
   return grpc::Status::OK;
 }
 
-grpc::Status AlignmentServiceImpl::ExportTrajectory(grpc::ServerContext*, const v1::ExportTrajectoryRequest* r,
+grpc::Status AlignmentServiceImpl::ExportTrajectory(grpc::ServerContext* ctx, const v1::ExportTrajectoryRequest* r,
                                                     v1::ExportTrajectoryResponse* out) {
+  VLMA_AUTHORIZE(ctx, r);
+  VLMA_GRPC_RETURN_IF_ERROR(CheckFrameVisible(*authorizer_, ctx, principal, r->frame()));
   VLMA_GRPC_ASSIGN_OR_RETURN(*out, server::ExportTrajectory(*archive_, *r));
   return grpc::Status::OK;
 }
 
 grpc::Status AlignmentServiceImpl::ExportMap(grpc::ServerContext* ctx, const v1::ExportMapRequest* r,
                                              grpc::ServerWriter<v1::MapChunk>* writer) {
+  VLMA_AUTHORIZE(ctx, r);
+  VLMA_GRPC_RETURN_IF_ERROR(CheckFrameVisible(*authorizer_, ctx, principal, r->frame()));
+  VLMA_GRPC_ASSIGN_OR_RETURN(const std::shared_ptr<void> slot, TakeStreamSlot("ExportMap"));
   VLMA_GRPC_ASSIGN_OR_RETURN(const PlyMap map, BuildMapPly(*archive_, *r, options_.default_map_voxel_m,
                                                            [ctx] { return ctx->IsCancelled(); }));
   const size_t step = options_.max_map_chunk_bytes;
@@ -500,14 +544,16 @@ grpc::Status AlignmentServiceImpl::ExportMap(grpc::ServerContext* ctx, const v1:
   return grpc::Status::OK;
 }
 
-grpc::Status AlignmentServiceImpl::GetAssetHistory(grpc::ServerContext*, const v1::GetAssetHistoryRequest* r,
+grpc::Status AlignmentServiceImpl::GetAssetHistory(grpc::ServerContext* ctx, const v1::GetAssetHistoryRequest* r,
                                                    v1::AssetHistory* out) {
+  VLMA_AUTHORIZE(ctx, r);
   VLMA_GRPC_ASSIGN_OR_RETURN(*out, BuildHistory(*archive_, r->asset()));
   return grpc::Status::OK;
 }
 
-grpc::Status AlignmentServiceImpl::FindObservations(grpc::ServerContext*, const v1::FindObservationsRequest* r,
+grpc::Status AlignmentServiceImpl::FindObservations(grpc::ServerContext* ctx, const v1::FindObservationsRequest* r,
                                                     v1::FindObservationsResponse* out) {
+  VLMA_AUTHORIZE(ctx, r);
   VLMA_GRPC_ASSIGN_OR_RETURN(*out, server::FindObservations(*archive_, *r));
   return grpc::Status::OK;
 }

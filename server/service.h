@@ -10,6 +10,8 @@
 /// Errors: every RPC answers bad input with INVALID_ARGUMENT naming the field, unknown ids
 /// and names with NOT_FOUND, state conflicts with FAILED_PRECONDITION; archive errors keep
 /// their code (server/status_map.h). List page tokens are opaque to clients.
+/// Access: every handler starts with VLMA_AUTHORIZE (server/auth.h: tokens, roles, asset
+/// scopes, audit); lists are filtered to the caller's scope.
 /// Streams (WatchJob, ExportMap, UploadSession) return once ServerContext::IsCancelled().
 ///
 /// Lifetime: Create() opens the archive, marks jobs left running by an earlier process
@@ -27,6 +29,7 @@
 
 #include "align/pipeline.h"
 #include "core/status.h"
+#include "server/auth.h"
 #include "server/jobs.h"
 #include "server/metrics.h"
 #include "server/uploads.h"
@@ -42,6 +45,9 @@ struct ServerOptions {
   std::uint64_t max_upload_bytes = 8ull << 30;      ///< per upload (tar size), bytes
   std::uint64_t max_chunk_bytes = 4ull << 20;       ///< per UploadChunk / stream chunk, bytes
   std::chrono::seconds upload_expiry{24 * 3600};    ///< idle RECEIVING uploads expire after this
+  std::uint64_t max_staging_bytes = 64ull << 30;           ///< open uploads together, bytes
+  std::uint64_t max_staging_bytes_per_asset = 32ull << 30;  ///< open uploads of one asset, bytes
+  std::uint64_t min_free_bytes = 1ull << 30;               ///< kept free on the data volume, bytes
   int default_page_size = 100;                      ///< list RPCs, page_size <= 0
   int max_page_size = 1000;                         ///< list RPCs, larger page sizes are clamped
   double default_map_voxel_m = 0.10;                ///< ExportMap voxel_m <= 0, metres
@@ -55,6 +61,10 @@ struct ServerOptions {
   ArchiveOptions archive;
   std::chrono::milliseconds progress_interval{250};  ///< job progress writes / events
   std::chrono::milliseconds watch_poll{250};          ///< WatchJob/stream cancellation checks
+  /// Long-lived server streams (WatchJob, ExportMap) at once, over gRPC and REST together;
+  /// one more is RESOURCE_EXHAUSTED (HTTP 429), so watchers cannot take every thread.
+  int max_streams = 64;
+  AuthOptions auth;  ///< tokens required (default) or --insecure-no-auth
 
   Status Validate() const;  ///< INVALID_ARGUMENT naming the field
 };
@@ -70,6 +80,8 @@ class AlignmentServiceImpl final : public v1::AlignmentService::Service {
   Status RegisterMetrics(MetricsRegistry* registry);
 
   Archive& archive() { return *archive_; }
+  /// The authorizer the AuditInterceptor must report to (Transport interceptors).
+  Authorizer* authorizer() { return authorizer_.get(); }
   const ServerOptions& options() const { return options_; }
 
   grpc::Status CreateAsset(grpc::ServerContext*, const v1::CreateAssetRequest*, v1::Asset*) override;
@@ -97,6 +109,12 @@ class AlignmentServiceImpl final : public v1::AlignmentService::Service {
   grpc::Status GetAssetHistory(grpc::ServerContext*, const v1::GetAssetHistoryRequest*, v1::AssetHistory*) override;
   grpc::Status FindObservations(grpc::ServerContext*, const v1::FindObservationsRequest*,
                                 v1::FindObservationsResponse*) override;
+  // Access (service_access.cpp).
+  grpc::Status CreateToken(grpc::ServerContext*, const v1::CreateTokenRequest*, v1::CreateTokenResponse*) override;
+  grpc::Status ListTokens(grpc::ServerContext*, const v1::ListTokensRequest*, v1::ListTokensResponse*) override;
+  grpc::Status RevokeToken(grpc::ServerContext*, const v1::RevokeTokenRequest*, v1::Token*) override;
+  grpc::Status ListAuditEvents(grpc::ServerContext*, const v1::ListAuditEventsRequest*,
+                               v1::ListAuditEventsResponse*) override;
 
   struct Gauges;  ///< shared with the metrics callbacks (service.cpp)
 
@@ -105,13 +123,20 @@ class AlignmentServiceImpl final : public v1::AlignmentService::Service {
   Result<v1::Asset> DescribeAsset(const AssetRecord& asset);
   Result<v1::Session> DescribeSession(const SessionRecord& session);
   Result<v1::Session> DescribeSession(std::int64_t session_id);
+  /// A slot of the max_streams budget, released when the returned handle is destroyed;
+  /// RESOURCE_EXHAUSTED when none is free.
+  Result<std::shared_ptr<void>> TakeStreamSlot(const char* what);
 
   ServerOptions options_;
   std::unique_ptr<Archive> archive_;
+  std::unique_ptr<Archive> access_archive_;  ///< tokens and audit: a connection of their own
+  std::unique_ptr<Authorizer> authorizer_;
   std::unique_ptr<UploadManager> uploads_;
   std::unique_ptr<JobRunner> jobs_;
   std::shared_ptr<Gauges> gauges_;
   std::mutex delete_mu_;  ///< DeleteSession checks + delete
+  std::mutex streams_mu_;
+  int streams_ = 0;  ///< long-lived streams running
 };
 
 }  // namespace vlma::server

@@ -8,6 +8,7 @@
 #include <grpcpp/ext/proto_server_reflection_plugin.h>
 #include <grpcpp/generic/generic_stub.h>
 #include <grpcpp/health_check_service_interface.h>
+#include <grpcpp/resource_quota.h>
 #include <grpcpp/security/server_credentials.h>
 #include <grpcpp/server_builder.h>
 #include <grpcpp/support/channel_arguments.h>
@@ -19,8 +20,11 @@
 #include <cctype>
 #include <charconv>
 #include <climits>
+#include <fstream>
+#include <sstream>
 #include <thread>
 
+#include "server/http_policy.h"
 #include "server/status_map.h"
 
 namespace vlma::server {
@@ -159,28 +163,36 @@ std::string HttpErrorMessage(int status, size_t max_body) {
   return "HTTP error " + std::to_string(status) + " (malformed or unsupported request)";
 }
 
-/// Limits, timeouts, socket options and the JSON error pages of the HTTP server.
-void ConfigureServer(const TransportOptions& o, httplib::Server* svr) {
-  const size_t threads = static_cast<size_t>(o.http_threads);
-  svr->new_task_queue = [threads] { return new httplib::ThreadPool(threads); };
+/// The JSON error pages, the body limit and the pre-routing checks of the HTTP server.
+void ConfigureServer(const TransportOptions& o, const RequestPolicy& policy, httplib::Server* svr) {
   svr->set_payload_max_length(o.max_request_body_bytes);
-  const auto sec = [](std::chrono::milliseconds d) {
-    return static_cast<time_t>(d.count() / 1000);
-  };
-  const auto usec = [](std::chrono::milliseconds d) {
-    return static_cast<time_t>(d.count() % 1000 * 1000);
-  };
-  svr->set_read_timeout(sec(o.http_read_timeout), usec(o.http_read_timeout));
-  svr->set_write_timeout(sec(o.http_write_timeout), usec(o.http_write_timeout));
-  svr->set_keep_alive_timeout(o.http_keep_alive_timeout_s);
   // httplib's default sets SO_REUSEPORT, which lets a second server bind a port in use.
   // SO_REUSEADDR alone still allows a quick restart over TIME_WAIT sockets.
   svr->set_socket_options([](socket_t sock) {
     int yes = 1;
     setsockopt(sock, SOL_SOCKET, SO_REUSEADDR, &yes, sizeof(yes));
   });
-  // Errors httplib answers itself (413, malformed requests) get a JSON body too.
+  svr->set_pre_routing_handler([policy](const httplib::Request& req, httplib::Response& res) {
+    bool close = false;
+    const bool answered = ScreenRequest(policy, req, res, &close);
+    if (close) HardenedHttpServer::CloseAfterResponse();
+    if (answered) HardenedHttpServer::RequestRead();
+    return answered ? httplib::Server::HandlerResponse::Handled : httplib::Server::HandlerResponse::Unhandled;
+  });
+  // "Expect: 100-continue" is answered before routing: refuse oversized bodies there too.
   const size_t max_body = o.max_request_body_bytes;
+  svr->set_expect_100_continue_handler([max_body](const httplib::Request& req, httplib::Response& res) {
+    const std::string length = req.get_header_value("Content-Length");
+    if (!length.empty() && length.size() < 20 && std::all_of(length.begin(), length.end(), ::isdigit) &&
+        std::stoull(length) > max_body) {
+      HardenedHttpServer::CloseAfterResponse();
+      res.set_content(JsonErrorBody(grpc::StatusCode::RESOURCE_EXHAUSTED, HttpErrorMessage(413, max_body)),
+                      "application/json");
+      return 413;
+    }
+    return 100;
+  });
+  // Errors httplib answers itself (malformed requests) get a JSON body too.
   svr->set_error_handler(httplib::Server::HandlerWithResponse(
       [max_body](const httplib::Request&, httplib::Response& res) {
         if (!res.body.empty()) return httplib::Server::HandlerResponse::Unhandled;
@@ -223,17 +235,38 @@ void SetStreamingContent(std::shared_ptr<ResponseStream> stream, const std::stri
 }
 
 /// One REST request through the gateway (HEAD is answered as GET without the body).
-void ServeRest(const RestGateway& gateway, std::chrono::milliseconds poll,
-               const httplib::Request& req, httplib::Response* res) {
+void ServeRest(const RestGateway& gateway, std::chrono::milliseconds poll, const httplib::Request& req,
+               const std::string& body, httplib::Response* res) {
+  HardenedHttpServer::RequestRead();
   const std::string method = req.method == "HEAD" ? "GET" : req.method;
-  HttpResponse out = gateway.Handle({method, req.target, req.body, ForwardedMetadata(req)});
+  HttpResponse out = gateway.Handle({method, req.target, body, ForwardedMetadata(req)});
   res->status = out.status;
   for (const auto& [k, v] : out.headers) res->set_header(k, v);
+  if (out.status == 401) res->set_header("WWW-Authenticate", "Bearer realm=\"vlma\"");
   if (out.stream == nullptr) {
     res->set_content(out.body, out.content_type);
   } else {
     SetStreamingContent(std::move(out.stream), out.content_type, poll, res);
   }
+}
+
+/// A REST request with a body: read it (at most `limit` bytes, chunked or not), then serve.
+void ServeRestWithBody(const RestGateway& gateway, std::chrono::milliseconds poll, size_t limit,
+                       const httplib::Request& req, const httplib::ContentReader& reader, httplib::Response* res) {
+  std::string body;
+  const int refused = ReadLimitedBody(reader, limit, &body);
+  if (refused != 0) {
+    HardenedHttpServer::RequestRead();
+    HardenedHttpServer::CloseAfterResponse();  // the rest of the body is not read
+    res->status = refused;
+    res->set_content(JsonErrorBody(refused == 413 ? grpc::StatusCode::RESOURCE_EXHAUSTED
+                                                  : grpc::StatusCode::INVALID_ARGUMENT,
+                                   refused == 413 ? HttpErrorMessage(413, limit)
+                                                  : "the request body broke off or came too slowly"),
+                     "application/json");
+    return;
+  }
+  ServeRest(gateway, poll, req, body, res);
 }
 
 void CheckPositive(std::chrono::milliseconds d, const char* name, Status* st) {
@@ -278,19 +311,32 @@ Status TransportOptions::Validate() const {
   if (max_request_body_bytes == 0) {
     return InvalidArgument("TransportOptions.max_request_body_bytes must be > 0");
   }
-  if (http_threads < 1 || http_threads > 1024) {
-    return InvalidArgument("TransportOptions.http_threads must be in 1..1024");
+  VLMA_RETURN_IF_ERROR(http.Validate().WithContext("TransportOptions.http"));
+  if (tls_cert_file.empty() != tls_key_file.empty()) {
+    return InvalidArgument("TLS needs both --tls-cert and --tls-key");
   }
-  if (http_keep_alive_timeout_s < 0) {
-    return InvalidArgument("TransportOptions.http_keep_alive_timeout_s must be >= 0");
+  if (!tls_client_ca_file.empty() && tls_cert_file.empty()) {
+    return InvalidArgument("--tls-client-ca needs --tls-cert and --tls-key too");
+  }
+  for (const std::string& f : {tls_cert_file, tls_key_file, tls_client_ca_file}) {
+    std::ifstream in(f);
+    if (!f.empty() && !in) return InvalidArgument("TLS file '" + f + "' cannot be read");
+  }
+  for (const std::string& o : allowed_origins) {
+    if (o.rfind("http://", 0) != 0 && o.rfind("https://", 0) != 0) {
+      return InvalidArgument("allowed origin '" + o + "' must be scheme://host[:port]");
+    }
+  }
+  if (grpc_max_concurrent_streams < 1 || grpc_max_threads < 2) {
+    return InvalidArgument("TransportOptions: grpc_max_concurrent_streams >= 1 and grpc_max_threads >= 2 required");
   }
   if (shutdown_grace.count() < 0) {
     return InvalidArgument("TransportOptions.shutdown_grace must be >= 0");
   }
   Status st;
-  CheckPositive(http_read_timeout, "http_read_timeout", &st);
-  CheckPositive(http_write_timeout, "http_write_timeout", &st);
   CheckPositive(stream_poll, "stream_poll", &st);
+  CheckPositive(grpc_handshake_timeout, "grpc_handshake_timeout", &st);
+  CheckPositive(grpc_max_connection_idle, "grpc_max_connection_idle", &st);
   VLMA_RETURN_IF_ERROR(st);
   if (rest_services.empty() && !http_address.empty()) {
     return InvalidArgument("TransportOptions.rest_services is empty but HTTP is enabled");
@@ -301,7 +347,7 @@ Status TransportOptions::Validate() const {
 // ---- Transport ---------------------------------------------------------------------------------
 
 struct Transport::Http {
-  httplib::Server server;
+  std::unique_ptr<HardenedHttpServer> server;
   std::thread thread;
 };
 
@@ -313,14 +359,10 @@ Status BindAndListen(const std::string& address, Transport::Http* http, int* bou
   std::string host;
   int port = 0;
   VLMA_RETURN_IF_ERROR(ParseHostPort(address, &host, &port));
-  httplib::Server& svr = http->server;
-  const int got =
-      port == 0 ? svr.bind_to_any_port(host) : (svr.bind_to_port(host, port) ? port : -1);
-  if (got <= 0) {
-    return {StatusCode::kUnavailable,
-            "cannot bind the HTTP server to '" + address + "' (port in use?)"};
-  }
-  *bound_port = got;
+  HardenedHttpServer& svr = *http->server;
+  Result<int> got = svr.Bind(host, port);
+  if (!got.ok()) return {StatusCode::kUnavailable, "cannot bind the HTTP server to '" + address + "' (port in use?)"};
+  *bound_port = *got;
   http->thread = std::thread([&svr] { svr.listen_after_bind(); });
   const auto deadline = Clock::now() + std::chrono::seconds(10);
   while (!svr.is_running() && Clock::now() < deadline) {
@@ -328,6 +370,13 @@ Status BindAndListen(const std::string& address, Transport::Http* http, int* bou
   }
   if (!svr.is_running()) return Internal("the HTTP server did not start");
   return Status::Ok();
+}
+
+std::string ReadFile(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  std::ostringstream s;
+  s << in.rdbuf();
+  return s.str();
 }
 
 }  // namespace
@@ -371,11 +420,33 @@ Status Transport::StartGrpc(const std::vector<grpc::Service*>& services) {
   builder.SetMaxSendMessageSize(max_bytes);
   // Without this gRPC sets SO_REUSEPORT and a second server "binds" a taken port.
   builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
+  // Slow and idle clients: bounded handshakes, streams per connection, threads (calls
+  // beyond the quota are RESOURCE_EXHAUSTED), idle connections closed.
+  builder.AddChannelArgument(GRPC_ARG_MAX_CONCURRENT_STREAMS, options_.grpc_max_concurrent_streams);
+  builder.AddChannelArgument(GRPC_ARG_SERVER_HANDSHAKE_TIMEOUT_MS,
+                             static_cast<int>(options_.grpc_handshake_timeout.count()));
+  builder.AddChannelArgument(GRPC_ARG_MAX_CONNECTION_IDLE_MS,
+                             static_cast<int>(options_.grpc_max_connection_idle.count()));
+  grpc::ResourceQuota quota("vlma-server");
+  quota.SetMaxThreads(options_.grpc_max_threads);
+  builder.SetResourceQuota(quota);
   if (!options_.grpc_address.empty()) {
-    builder.AddListeningPort(options_.grpc_address, grpc::InsecureServerCredentials(), &grpc_port_);
+    std::shared_ptr<grpc::ServerCredentials> creds = grpc::InsecureServerCredentials();
+    if (!options_.tls_cert_file.empty()) {
+      grpc::SslServerCredentialsOptions ssl(options_.tls_client_ca_file.empty()
+                                                ? GRPC_SSL_DONT_REQUEST_CLIENT_CERTIFICATE
+                                                : GRPC_SSL_REQUEST_AND_REQUIRE_CLIENT_CERTIFICATE_AND_VERIFY);
+      ssl.pem_key_cert_pairs.push_back({ReadFile(options_.tls_key_file), ReadFile(options_.tls_cert_file)});
+      if (!options_.tls_client_ca_file.empty()) ssl.pem_root_certs = ReadFile(options_.tls_client_ca_file);
+      creds = grpc::SslServerCredentials(ssl);
+    }
+    builder.AddListeningPort(options_.grpc_address, creds, &grpc_port_);
   }
   for (grpc::Service* s : services) builder.RegisterService(s);
   std::vector<std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface>> creators;
+  if (options_.interceptors) {
+    for (auto& f : options_.interceptors()) creators.push_back(std::move(f));
+  }
   creators.push_back(std::make_unique<MetricsInterceptorFactory>(rpc_metrics_));
   builder.experimental().SetInterceptorCreators(std::move(creators));
   server_ = builder.BuildAndStart();
@@ -402,24 +473,53 @@ Status Transport::StartHttp() {
                         RestGateway::Create(services, channel_, options_.gateway, metrics_));
 
   http_ = std::make_unique<Http>();
-  httplib::Server& svr = http_->server;
-  ConfigureServer(options_, &svr);
+  HttpServerOptions ho = options_.http;
+  ho.tls_cert_file = options_.tls_cert_file;
+  ho.tls_key_file = options_.tls_key_file;
+  ho.tls_client_ca_file = options_.tls_client_ca_file;
+  VLMA_ASSIGN_OR_RETURN(http_->server, HardenedHttpServer::Create(ho));
+  httplib::Server& svr = *http_->server;
+  std::string host;
+  int port = 0;
+  VLMA_RETURN_IF_ERROR(ParseHostPort(options_.http_address, &host, &port));
+  RequestPolicy policy;
+  policy.allowed_hosts = AllowedHosts(host, options_.public_hosts);
+  policy.allowed_origins = options_.allowed_origins;
+  policy.max_body_bytes = options_.max_request_body_bytes;
+  policy.tls = !options_.tls_cert_file.empty();
+  ConfigureServer(options_, policy, &svr);
   svr.Get("/healthz", [this](const httplib::Request&, httplib::Response& res) {
     const bool serving = IsServing();
     res.status = serving ? 200 : 503;
     res.set_content(serving ? "ok\n" : "not serving\n", "text/plain; charset=utf-8");
   });
-  svr.Get("/metrics", [this](const httplib::Request&, httplib::Response& res) {
+  svr.Get("/metrics", [this](const httplib::Request& req, httplib::Response& res) {
+    if (options_.authorize_http) {
+      const Status s = options_.authorize_http(req.get_header_value("Authorization"));
+      if (!s.ok()) {
+        const grpc::Status g = ToGrpcStatus(s);
+        res.status = HttpStatusFromGrpc(g.error_code());
+        if (res.status == 401) res.set_header("WWW-Authenticate", "Bearer realm=\"vlma\"");
+        res.set_content(JsonErrorBody(g.error_code(), g.error_message()), "application/json");
+        return;
+      }
+    }
     res.set_content(metrics_->RenderPrometheus(), kPrometheusContentType);
   });
+  if (options_.http_routes) options_.http_routes(svr);
   const auto rest = [this](const httplib::Request& req, httplib::Response& res) {
-    ServeRest(*gateway_, options_.stream_poll, req, &res);
+    ServeRest(*gateway_, options_.stream_poll, req, std::string(), &res);
+  };
+  const size_t limit = options_.max_request_body_bytes;
+  const auto rest_body = [this, limit](const httplib::Request& req, httplib::Response& res,
+                                       const httplib::ContentReader& reader) {
+    ServeRestWithBody(*gateway_, options_.stream_poll, limit, req, reader, &res);
   };
   svr.Get(".*", rest);
-  svr.Post(".*", rest);
-  svr.Put(".*", rest);
-  svr.Patch(".*", rest);
-  svr.Delete(".*", rest);
+  svr.Post(".*", rest_body);
+  svr.Put(".*", rest_body);
+  svr.Patch(".*", rest_body);
+  svr.Delete(".*", rest_body);
   svr.set_logger([this](const httplib::Request&, const httplib::Response& res) {
     http_responses_->Increment({std::to_string(res.status)});
   });
@@ -434,6 +534,28 @@ std::string Transport::grpc_target() const {
   if (host == "0.0.0.0" || host == "::" || host == "[::]") host = "127.0.0.1";
   if (host.find(':') != std::string::npos) host = "[" + host + "]";
   return host + ":" + std::to_string(grpc_port_);
+}
+
+namespace {
+
+std::string HostAndPort(const std::string& address, int port) {
+  std::string host;
+  int ignored = 0;
+  if (!ParseHostPort(address, &host, &ignored).ok()) return address;
+  if (host.find(':') != std::string::npos) host = "[" + host + "]";
+  return host + ":" + std::to_string(port);
+}
+
+}  // namespace
+
+std::string Transport::grpc_listen_address() const {
+  if (options_.grpc_address.empty() || options_.grpc_address.rfind("unix:", 0) == 0) return options_.grpc_address;
+  return HostAndPort(options_.grpc_address, grpc_port_);
+}
+
+std::string Transport::http_listen_address() const {
+  if (options_.http_address.empty()) return {};
+  return HostAndPort(options_.http_address, http_port_);
 }
 
 void Transport::SetServing(bool serving) {
@@ -453,7 +575,7 @@ void Transport::Shutdown() {
     }
     shutting_down_ = true;
   }
-  if (http_ != nullptr) http_->server.stop();
+  if (http_ != nullptr) http_->server->stop();
   if (server_ != nullptr) {
     if (server_->GetHealthCheckService() != nullptr) server_->GetHealthCheckService()->Shutdown();
     server_->Shutdown(std::chrono::system_clock::now() + options_.shutdown_grace);

@@ -60,9 +60,16 @@ const char* StateText(v1::UploadState s) {
   }
 }
 
-/// Commit errors that leave the upload RECEIVING (retry possible) instead of FAILED.
+/// Commit errors that leave the upload RECEIVING (retry possible) instead of FAILED: the
+/// server's own trouble, and a full disk.
 bool IsTransient(const Status& s) {
-  return s.code() == StatusCode::kUnavailable || s.code() == StatusCode::kInternal;
+  return s.code() == StatusCode::kUnavailable || s.code() == StatusCode::kInternal || IsDiskFull(s);
+}
+
+std::string GiB(std::uint64_t bytes) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.2f GiB", static_cast<double>(bytes) / (1ull << 30));
+  return buf;
 }
 
 void RemoveQuietly(const fs::path& p) {
@@ -161,12 +168,15 @@ Status UploadOptions::Validate() const {
     return InvalidArgument("UploadOptions.max_chunk_bytes must be in [1, 256 MiB]");
   }
   if (expiry.count() <= 0) return InvalidArgument("UploadOptions.expiry must be > 0");
+  if (max_staging_bytes == 0) return InvalidArgument("UploadOptions.max_staging_bytes must be > 0");
+  if (max_staging_bytes_per_asset == 0) return InvalidArgument("UploadOptions.max_staging_bytes_per_asset must be > 0");
   VLMA_RETURN_IF_ERROR(tar.Validate().WithContext("UploadOptions.tar"));
   return ingest.Validate().WithContext("UploadOptions.ingest");
 }
 
 UploadManager::UploadManager(Archive* archive, UploadOptions options) : archive_(archive), options_(std::move(options)) {
   options_.tar.policy = SessionLayoutPolicy;
+  write_budget_ = options_.testing_fail_writes_after_bytes;
 }
 UploadManager::~UploadManager() = default;
 
@@ -347,15 +357,49 @@ Result<v1::Upload> UploadManager::Begin(const v1::BeginUploadRequest& r) {
   {
     // Under mu_ so that two identical BeginUpload calls get the same upload.
     std::lock_guard lock(mu_);
+    std::uint64_t staged = 0, staged_asset = 0, pending = 0;  // open uploads: total bytes; bytes still to come
     for (const auto& [existing_id, e] : entries_) {
       std::lock_guard meta_lock(e->meta_mu);
       const v1::Upload& m = e->meta;
-      if (m.state() == v1::UPLOAD_STATE_RECEIVING && !e->committing && m.asset() == r.asset() &&
-          m.session_name() == r.session_name() && m.total_bytes() == r.total_bytes() && m.sha256() == sha) {
-        e->last_activity = Clock::now();
-        entry = e;
-        id = existing_id;
-        break;
+      const bool open = m.state() == v1::UPLOAD_STATE_RECEIVING || m.state() == v1::UPLOAD_STATE_COMMITTING;
+      if (!open) continue;
+      if (m.asset() == r.asset() && m.session_name() == r.session_name()) {
+        if (m.state() == v1::UPLOAD_STATE_RECEIVING && !e->committing && m.total_bytes() == r.total_bytes() &&
+            m.sha256() == sha) {
+          e->last_activity = Clock::now();
+          entry = e;
+          id = existing_id;
+          break;
+        }
+        return AlreadyExists(Name(existing_id) + " is already " + StateText(m.state()) + " session '" +
+                             r.session_name() + "' of asset '" + r.asset() +
+                             "' with another size or SHA-256; resume it, or wait for it to expire");
+      }
+      const auto total = static_cast<std::uint64_t>(m.total_bytes());
+      staged += total;
+      if (m.asset() == r.asset()) staged_asset += total;
+      Result<UploadRecord> row = archive_->GetUpload(Id(existing_id));
+      pending += row.ok() ? total - std::min(total, row->received_bytes) : total;
+    }
+    const auto want = static_cast<std::uint64_t>(r.total_bytes());
+    if (!entry && staged + want > options_.max_staging_bytes) {
+      return ResourceExhausted("the server's staging quota (" + GiB(options_.max_staging_bytes) + ") cannot take " +
+                               GiB(want) + " more: " + GiB(staged) + " are held by open uploads; retry later");
+    }
+    if (!entry && staged_asset + want > options_.max_staging_bytes_per_asset) {
+      return ResourceExhausted("asset '" + r.asset() + "' has " + GiB(staged_asset) +
+                               " in open uploads; its staging quota (" + GiB(options_.max_staging_bytes_per_asset) +
+                               ") cannot take " + GiB(want) + " more; retry later");
+    }
+    if (!entry) {
+      Result<std::uint64_t> free_bytes = options_.testing_free_bytes > 0 ? Result<std::uint64_t>(options_.testing_free_bytes)
+                                                                          : FreeBytes(options_.data_dir);
+      VLMA_RETURN_IF_ERROR(free_bytes.status());
+      const std::uint64_t needed = 2 * (pending + want) + options_.min_free_bytes;
+      if (*free_bytes < needed) {
+        return DiskFull("the data volume has " + GiB(*free_bytes) + " free; this upload needs " + GiB(2 * want) +
+                        " (the tar and its unpacked copy) beside the " + GiB(2 * pending) +
+                        " reserved by open uploads and the " + GiB(options_.min_free_bytes) + " kept free; retry later");
       }
     }
     if (!entry) {
@@ -436,7 +480,19 @@ Result<std::int64_t> UploadManager::Chunk(std::int64_t upload_id, std::int64_t o
   }
   if (end <= received) return received;  // every byte already stored
   const auto skip = static_cast<size_t>(received - offset);
-  VLMA_RETURN_IF_ERROR(WriteAt(PartPath(upload_id), static_cast<std::uint64_t>(received), data.substr(skip)));
+  Status written;
+  if (options_.testing_fail_writes_after_bytes > 0) {
+    std::lock_guard budget(mu_);
+    written = WriteAt(PartPath(upload_id), static_cast<std::uint64_t>(received), data.substr(skip), options_.durable_chunks,
+                      &write_budget_);
+  } else {
+    written = WriteAt(PartPath(upload_id), static_cast<std::uint64_t>(received), data.substr(skip), options_.durable_chunks);
+  }
+  if (IsDiskFull(written)) {
+    return Status(written.code(), name + ": " + written.message() + "; the upload keeps its " + std::to_string(received) +
+                                      " bytes: resend from offset " + std::to_string(received) + " later");
+  }
+  VLMA_RETURN_IF_ERROR(written);
   VLMA_RETURN_IF_ERROR(archive_->UpdateUploadReceived(Id(upload_id), static_cast<std::uint64_t>(end)));
   return end;
 }
@@ -493,7 +549,7 @@ Status UploadManager::Ingest(std::int64_t upload_id, Entry& e, std::int64_t* ses
   Result<TarExtractStats> unpacked = ExtractTar(part, staging.path, options_.tar);
   if (!unpacked.ok()) {
     const Status& s = unpacked.status();
-    return s.code() == StatusCode::kInternal ? s : InvalidArgument(s.message());
+    return s.code() == StatusCode::kInternal || IsDiskFull(s) ? s : InvalidArgument(s.message());
   }
   SessionReport report;
   Result<Session> session = LoadSession(staging.path, options_.load, &report);

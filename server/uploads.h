@@ -23,6 +23,12 @@
 /// Archive::InsertSession: the session becomes visible only at that transaction's commit.
 /// Commits of one asset are serialised (the first session defines vocabulary and frame).
 ///
+/// Full disk: a chunk that cannot be written, or a commit that runs out of space (staging,
+/// archive), is RESOURCE_EXHAUSTED "disk full: ..." (no server paths) and leaves the upload
+/// RECEIVING with every byte it had, so the client retries later; nothing is deleted.
+/// BeginUpload reserves: it refuses (RESOURCE_EXHAUSTED naming the limit) when the staging
+/// quotas or the free space (see UploadOptions) cannot take the whole upload.
+///
 /// Restart: Open() aborts nothing that is still valid: open uploads keep their bytes
 /// (received is clamped to the file size), a commit interrupted by a crash returns to
 /// RECEIVING, or to COMMITTED if its session had been inserted; staging/ is emptied.
@@ -55,6 +61,21 @@ struct UploadOptions {
   std::uint64_t max_upload_bytes = 8ull << 30;       ///< total_bytes limit, bytes
   std::uint64_t max_chunk_bytes = 4ull << 20;        ///< per chunk, bytes
   std::chrono::seconds expiry{24 * 3600};            ///< RECEIVING uploads idle this long expire
+  /// Staging quotas: the total_bytes of every RECEIVING / COMMITTING upload together, of
+  /// all assets and of one asset (BeginUpload beyond them is RESOURCE_EXHAUSTED).
+  std::uint64_t max_staging_bytes = 64ull << 30;
+  std::uint64_t max_staging_bytes_per_asset = 32ull << 30;
+  /// BeginUpload needs, on the data volume, 2 x the bytes still to come of every open upload
+  /// (the tar, then its unpacked copy at commit) plus this much, bytes.
+  std::uint64_t min_free_bytes = 1ull << 30;
+  /// fdatasync each chunk before recording its bytes as received (received_bytes never
+  /// counts bytes a power cut can lose).
+  bool durable_chunks = true;
+  /// TESTING ONLY. > 0: chunk writes fail as on a full disk once this many bytes were
+  /// written (as ENOSPC would, after part of a chunk).
+  std::uint64_t testing_fail_writes_after_bytes = 0;
+  /// TESTING ONLY. > 0: the free space BeginUpload sees, bytes (instead of statvfs).
+  std::uint64_t testing_free_bytes = 0;
   TarReadOptions tar;                                ///< extraction limits (policy forced to the session layout)
   SessionLoadOptions load;                           ///< LoadSession checks
   IngestOptions ingest;                              ///< PrepareSession
@@ -70,8 +91,9 @@ class UploadManager {
   UploadManager& operator=(const UploadManager&) = delete;
 
   /// New upload, or the RECEIVING one with the same header (asset, session name, size,
-  /// SHA-256). NOT_FOUND unknown asset; ALREADY_EXISTS session name taken; INVALID_ARGUMENT
-  /// bad names / size <= 0 / bad SHA-256; RESOURCE_EXHAUSTED above max_upload_bytes.
+  /// SHA-256). NOT_FOUND unknown asset; ALREADY_EXISTS session name taken, or an open upload
+  /// of that name with another size / SHA-256; INVALID_ARGUMENT bad names / size <= 0 / bad
+  /// SHA-256; RESOURCE_EXHAUSTED above max_upload_bytes, the staging quotas or free space.
   Result<v1::Upload> Begin(const v1::BeginUploadRequest& request);
 
   /// Appends `data` (offset semantics of UploadChunkRequest). Returns received_bytes.
@@ -119,6 +141,7 @@ class UploadManager {
   std::map<std::int64_t, std::shared_ptr<Entry>> entries_;
   std::map<std::string, std::shared_ptr<std::mutex>> asset_locks_;
   std::int64_t next_id_ = 1;
+  std::uint64_t write_budget_ = 0;  ///< testing_fail_writes_after_bytes left (guarded by mu_)
 };
 
 /// CRC-32 (IEEE, zlib's crc32) / SHA-256 (lower-case hex) helpers.

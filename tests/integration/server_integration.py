@@ -67,7 +67,8 @@ class Server:
 
     def start(self):
         self.proc = subprocess.Popen(
-            [f"{BIN}/vlma-server", "--data-dir", self.data_dir, "--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0"],
+            [f"{BIN}/vlma-server", "--data-dir", self.data_dir, "--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0",
+             "--insecure-no-auth"],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         deadline = time.time() + 60
         while time.time() < deadline:

@@ -155,7 +155,7 @@ class TransportTest : public ::testing::Test {
     o.grpc_address = "127.0.0.1:0";
     o.http_address = "127.0.0.1:0";
     o.max_request_body_bytes = 64 * 1024;
-    o.http_threads = 2;
+    o.http.max_connections = 16;
     o.shutdown_grace = std::chrono::milliseconds(500);
     Result<std::unique_ptr<Transport>> t = Transport::Start(o, &service_);
     ASSERT_TRUE(t.ok()) << t.status().ToString();
@@ -613,10 +613,12 @@ TEST(TransportOptions, Validate) {
   EXPECT_TRUE(bad([](TransportOptions& o) { o.grpc_address = "localhost"; }));
   EXPECT_TRUE(bad([](TransportOptions& o) { o.http_address = "127.0.0.1:70000"; }));
   EXPECT_TRUE(bad([](TransportOptions& o) { o.http_address = ":80"; }));
-  EXPECT_TRUE(bad([](TransportOptions& o) { o.http_threads = 0; }));
+  EXPECT_TRUE(bad([](TransportOptions& o) { o.http.max_connections = 0; }));
   EXPECT_TRUE(bad([](TransportOptions& o) { o.max_message_bytes = 0; }));
   EXPECT_TRUE(bad([](TransportOptions& o) { o.max_request_body_bytes = 0; }));
-  EXPECT_TRUE(bad([](TransportOptions& o) { o.http_read_timeout = std::chrono::milliseconds(0); }));
+  EXPECT_TRUE(bad([](TransportOptions& o) { o.http.request_timeout = std::chrono::milliseconds(0); }));
+  EXPECT_TRUE(bad([](TransportOptions& o) { o.tls_cert_file = "/etc/hostname"; }));  // no key
+  EXPECT_TRUE(bad([](TransportOptions& o) { o.allowed_origins = {"evil.example"}; }));  // no scheme
   EXPECT_TRUE(bad([](TransportOptions& o) { o.stream_poll = std::chrono::milliseconds(0); }));
   EXPECT_TRUE(bad([](TransportOptions& o) { o.rest_services.clear(); }));
   TransportOptions unix_socket;
