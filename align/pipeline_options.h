@@ -100,8 +100,10 @@ struct PipelineOptions {
   /// one relative pose per 2 s knot interval fixes the spline; denser costs registrations.
   double registration_stride_s = 2.0;
   /// Register a slot's lidar-retrieved candidate only when its visual one is missing or
-  /// fails (the spline needs one relative pose per slot, not two); false = both.
-  bool lidar_only_where_needed = true;
+  /// fails; false = both. Off by default: on the 30 s bridge pair it halves the
+  /// registrations (31 -> 16 relative poses) but ATE rmse rises 0.024 -> 0.030 m
+  /// (BENCHMARKS.md): the second relative pose per slot does help the spline.
+  bool lidar_only_where_needed = false;
   int num_threads = 2;
   /// Optional stop flag, not owned (must outlive the call): once it reads true the call
   /// skips the remaining registrations and returns CANCELLED.

@@ -97,6 +97,12 @@ void DefineOfflineAlignArgs(CLI::App& app, OfflineAlignArgs& a) {
   app.add_flag("--no-depth-guess", a.no_depth_guess, "start GICP from zero translation (the paper's eq. 4.5)")->group(g);
   app.add_flag("--coarse-after-depth-guess", a.coarse_after_depth_guess,
                "run the coarse GICP stage even when the depth guess agrees")->group(g);
+  app.add_flag("--point-gicp", a.point_gicp,
+               "fine registration against the reference aggregate's points (GICP) instead of its per-voxel "
+               "Gaussians (VGICP)")->group(g);
+  app.add_flag("--lidar-where-needed", a.lidar_where_needed,
+               "register a slot's lidar-retrieved candidate only when no visual one registered (faster, less "
+               "accurate)")->group(g);
 }
 
 int AlignCommand(const OfflineAlignArgs& args) {
@@ -113,6 +119,8 @@ int AlignCommand(const OfflineAlignArgs& args) {
   o.coarse_registration_source = !args.full_resolution_source;
   o.depth_guess = !args.no_depth_guess;
   o.depth_guess_skips_coarse = !args.coarse_after_depth_guess;
+  o.voxelized_registration = !args.point_gicp;
+  o.lidar_only_where_needed = args.lidar_where_needed;
   if (auto st = o.Validate(); !st.ok()) return BadInput(st.message());
 
   auto ref = Load(args.reference, "reference");

@@ -21,6 +21,7 @@ struct OfflineAlignArgs {
   bool no_scancontext = false, no_verify = false, no_lidar_retrieval = false;
   bool quiet = false, no_map = false;
   bool full_resolution_source = false, no_depth_guess = false, coarse_after_depth_guess = false;
+  bool point_gicp = false, lidar_where_needed = false;
   PipelineOptions pipeline;  ///< --threads, --registration-stride, --scan-voxel bind here
 };
 

@@ -549,7 +549,8 @@ TEST(VlmaBinary, HelpListsOfflineAndRemoteCommands) {
   }
   const RunResult a = RunVlma("align --help");
   for (const char* flag : {"--reference", "--target", "--out", "--no-wait", "--server", "--registration-stride",
-                           "--full-resolution-source", "--no-depth-guess", "--coarse-after-depth-guess"}) {
+                           "--full-resolution-source", "--no-depth-guess", "--coarse-after-depth-guess",
+                           "--point-gicp", "--lidar-where-needed"}) {
     EXPECT_NE(a.output.find(flag), std::string::npos) << flag;
   }
 }
