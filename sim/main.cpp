@@ -70,6 +70,9 @@ void DefineOptions(CLI::App& app, SimOptions& o, bool& quiet) {
       "world-frame offset range A[-B] in metres (default 10-100), any yaw");
   app.add_option("--changes", o.changes, "scene changes between sessions: none | some | many (default some)")
       ->transform(CLI::CheckedTransformer(kChanges));
+  app.add_option("--growing-spall", o.growing_spall_m,
+                 "one spall (absent in session 0) whose depth grows by M metres per session (e.g. 0.01); listed "
+                 "in scenario.json with \"growing\": true (default 0: none)");
   app.add_option("--texture", o.texture, "normal | low: mostly bare concrete (default normal)")
       ->transform(CLI::CheckedTransformer(kTextures));
   app.add_option("--lidar-dropout", o.lidar_dropout, "fraction of lidar returns lost (default 0)");

@@ -159,6 +159,47 @@ void FillHit(const Primitive& p, const Ray& ray, float t, int face, Hit* hit) {
 
 }  // namespace
 
+bool IntersectCavity(const Primitive& p, const Ray& ray, const Eigen::Vector2f& center_uv, float radius,
+                     float depth, Hit* hit) {
+  if (p.shape != Primitive::Shape::kBox || hit->face >= 4 || depth <= 0.0f) return false;
+  const int a = hit->face / 2, b = a == 0 ? 1 : 0;
+  const float sgn = hit->face % 2 == 0 ? -1.0f : 1.0f;
+  const Eigen::Vector3f& h = p.tex_half.x() > 0 ? p.tex_half : p.half;
+  // Disc centre in the texture frame (inverse of SurfaceFrame's uv for vertical faces).
+  const float cb = center_uv.x() - 37.0f * static_cast<float>(hit->face) - h[b];
+  const float cz = center_uv.y() - h.z();
+  const auto radial = [&](const Eigen::Vector3f& q) { return Eigen::Vector2f(q[b] - cb, q.z() - cz); };
+  if (radial(hit->local).squaredNorm() >= radius * radius) return false;
+  Eigen::Vector3f o, d;
+  ToLocal(p, ray, &o, &d);
+  o += p.tex_offset;
+  if (std::abs(d[a]) < 1e-9f) return false;
+  const float t_bottom = (sgn * (h[a] - depth) - o[a]) / d[a];
+  if (!(t_bottom > hit->t)) return false;
+  Eigen::Vector3f n_local = Eigen::Vector3f::Zero();
+  float t = t_bottom;
+  if (radial(o + t_bottom * d).squaredNorm() < radius * radius) {
+    n_local[a] = sgn;
+  } else {  // leaves the disc through the wall before reaching the bottom: the larger root
+    const Eigen::Vector2f w0 = radial(o), dd(d[b], d.z());
+    const float A = dd.squaredNorm(), B = 2.0f * w0.dot(dd), C = w0.squaredNorm() - radius * radius;
+    const float disc = B * B - 4.0f * A * C;
+    if (A < 1e-12f || disc < 0.0f) return false;
+    t = std::clamp((-B + std::sqrt(disc)) / (2.0f * A), hit->t, t_bottom);
+    const Eigen::Vector2f w = radial(o + t * d);
+    n_local[b] = -w.x();
+    n_local.z() = -w.y();
+    n_local.normalize();
+  }
+  const Eigen::Vector3f q = o + t * d;
+  hit->t = t;
+  hit->local = q;
+  hit->uv = Eigen::Vector2f(q[b] + h[b] + 37.0f * static_cast<float>(hit->face), q.z() + h.z());
+  hit->normal = p.axis_aligned ? n_local : Eigen::Vector3f(p.R_world_local * n_local);
+  if (hit->normal.dot(ray.dir) > 0) hit->normal = -hit->normal;
+  return true;
+}
+
 bool IntersectPrimitive(const Primitive& p, const Ray& ray, Hit* hit) {
   float t = 0;
   int face = 0;

@@ -86,6 +86,13 @@ class Bvh {
   std::vector<Node> nodes_;
 };
 
+/// A flat-bottomed circular cavity recessed `depth` metres into one vertical box face (a
+/// spall): `center_uv` and `radius` in that face's surface coordinates (metres, as
+/// Hit::uv). If `hit` (the ray's hit on the intact face) lies inside the disc, moves it to
+/// where the ray meets the cavity (its bottom or its cylindrical wall) and returns true.
+bool IntersectCavity(const Primitive& p, const Ray& ray, const Eigen::Vector2f& center_uv,
+                     float radius, float depth, Hit* hit);
+
 /// World-space bounding box of a primitive.
 void PrimitiveBounds(const Primitive& p, Eigen::Vector3f* lo, Eigen::Vector3f* hi);
 

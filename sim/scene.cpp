@@ -27,6 +27,7 @@ struct ObjectRecord {
   int count = 0;
   bool movable = false;
   Vector3f centre = Vector3f::Zero();
+  const char* type = "structure";
 };
 
 /// Collects primitives into objects and keeps placement free of the route corridor.
@@ -37,8 +38,8 @@ class Builder {
 
   Rng& rng() { return rng_; }
 
-  void BeginObject(bool movable, const Vector3f& centre) {
-    objects_.push_back({static_cast<int>(scene_->prims.size()), 0, movable, centre});
+  void BeginObject(bool movable, const Vector3f& centre, const char* type = "structure") {
+    objects_.push_back({static_cast<int>(scene_->prims.size()), 0, movable, centre, type});
   }
 
   void Box(const Vector3f& c, const Vector3f& half, Material m, double yaw = 0.0,
@@ -80,6 +81,37 @@ class Builder {
     }
     footprints_.emplace_back(x, y, radius);
     return true;
+  }
+  Vector2d NearestRoutePoint(const Vector2d& p) const {
+    const auto& r = scene_->route;
+    Vector2d best = r.front();
+    const auto consider = [&](const Vector2d& a, const Vector2d& c) {
+      const Vector2d ab = c - a;
+      const double t = std::clamp((p - a).dot(ab) / std::max(ab.squaredNorm(), 1e-12), 0.0, 1.0);
+      if ((a + t * ab - p).norm() < (best - p).norm()) best = a + t * ab;
+    };
+    for (size_t i = 0; i + 1 < r.size(); ++i) consider(r[i], r[i + 1]);
+    if (scene_->route_closed && r.size() > 2) consider(r.back(), r.front());
+    return best;
+  }
+  /// Arc length along the route (from its first point) of the route point nearest p.
+  double RouteArcLength(const Vector2d& p) const {
+    const auto& r = scene_->route;
+    double best = 1e18, arc = 0.0, best_arc = 0.0;
+    const size_t n = r.size(), segs = scene_->route_closed && n > 2 ? n : n - 1;
+    for (size_t i = 0; i < segs; ++i) {
+      const Vector2d& a = r[i];
+      const Vector2d& c = r[(i + 1) % n];
+      const Vector2d ab = c - a;
+      const double t = std::clamp((p - a).dot(ab) / std::max(ab.squaredNorm(), 1e-12), 0.0, 1.0);
+      const double d = (a + t * ab - p).norm();
+      if (d < best) {
+        best = d;
+        best_arc = arc + t * ab.norm();
+      }
+      arc += ab.norm();
+    }
+    return best_arc;
   }
   double RouteDistance(const Vector2d& p) const {
     const auto& r = scene_->route;
@@ -151,7 +183,7 @@ void AddCabinet(Builder& b, double x, double y, double yaw, bool movable) {
   Rng& rng = b.rng();
   const Vector3f half(static_cast<float>(rng.Uniform(0.3, 0.7)), static_cast<float>(rng.Uniform(0.25, 0.45)),
                       static_cast<float>(rng.Uniform(0.5, 1.0)));
-  b.BeginObject(movable, Vector3f(static_cast<float>(x), static_cast<float>(y), half.z()));
+  b.BeginObject(movable, Vector3f(static_cast<float>(x), static_cast<float>(y), half.z()), "cabinet");
   b.Box({static_cast<float>(x), static_cast<float>(y), half.z()}, half, Material::kEquipment, yaw);
   if (rng.Bernoulli(0.5)) {  // a pump or actuator on top
     b.Cylinder({static_cast<float>(x), static_cast<float>(y), 2 * half.z() + 0.25f}, 0.15f, 0.25f,
@@ -163,7 +195,8 @@ void AddClutter(Builder& b, double x, double y, bool movable) {
   Rng& rng = b.rng();
   const int kind = rng.UniformInt(0, 3);
   const auto fx = static_cast<float>(x), fy = static_cast<float>(y);
-  b.BeginObject(movable, Vector3f(fx, fy, 0.4f));
+  static constexpr const char* kTypes[4] = {"barrel", "pallet", "specimens", "crate"};
+  b.BeginObject(movable, Vector3f(fx, fy, 0.4f), kTypes[kind]);
   switch (kind) {
     case 0: {  // barrel
       b.Cylinder({fx, fy, 0.45f}, 0.3f, 0.45f, Material::kSteel);
@@ -347,7 +380,7 @@ void BuildLab(Scene& s, Builder& b, const SceneOptions& o) {
 void AddBush(Builder& b, double x, double y, bool movable) {
   Rng& rng = b.rng();
   const auto fx = static_cast<float>(x), fy = static_cast<float>(y);
-  b.BeginObject(movable, Vector3f(fx, fy, 0.6f));
+  b.BeginObject(movable, Vector3f(fx, fy, 0.6f), "bush");
   const int n = rng.UniformInt(3, 6);
   for (int i = 0; i < n; ++i) {
     const auto r = static_cast<float>(rng.Uniform(0.35, 0.9));
@@ -374,7 +407,8 @@ void AddBridgeClutter(Builder& b, double x, double y) {
   Rng& rng = b.rng();
   const auto fx = static_cast<float>(x), fy = static_cast<float>(y);
   const int kind = rng.UniformInt(0, 4);
-  b.BeginObject(true, Vector3f(fx, fy, 0.5f));
+  static constexpr const char* kTypes[5] = {"van", "scaffold", "barriers", "boulder", "pile"};
+  b.BeginObject(true, Vector3f(fx, fy, 0.5f), kTypes[kind]);
   switch (kind) {
     case 0:  // a parked maintenance van
       b.Box({fx, fy, 1.1f}, {2.4f, 1.0f, 0.85f}, Material::kEquipment, rng.Uniform(-0.2, 0.2));
@@ -534,6 +568,17 @@ ChangeRates Rates(ChangeLevel c) {
   return {};
 }
 
+Eigen::AlignedBox3f ObjectBounds(const Scene& s, const ObjectRecord& ob) {
+  Eigen::AlignedBox3f box;
+  for (int i = ob.first; i < ob.first + ob.count; ++i) {
+    Vector3f lo, hi;
+    PrimitiveBounds(s.prims[static_cast<size_t>(i)], &lo, &hi);
+    box.extend(lo);
+    box.extend(hi);
+  }
+  return box;
+}
+
 void TransformObject(Scene& s, const ObjectRecord& ob, const Vector3f& shift, double yaw) {
   const Eigen::Matrix3f R = RotZ(yaw);
   for (int i = ob.first; i < ob.first + ob.count; ++i) {
@@ -554,9 +599,15 @@ void ApplyChanges(Scene& s, Builder& b, const SceneOptions& o) {
     if (!ob.movable) continue;
     Rng rng(Hash(o.seed, static_cast<std::uint64_t>(o.session) * 1000003u, k));
     const double u = rng.Uniform();
+    ObjectChange change;
+    change.id = "o" + std::to_string(k);
+    change.type = ob.type;
+    change.before = ObjectBounds(s, ob);
     if (u < r.remove) {
       for (int i = ob.first; i < ob.first + ob.count; ++i) removed[static_cast<size_t>(i)] = true;
       s.num_changed++;
+      change.kind = ObjectChange::Kind::kRemoved;
+      s.object_changes.push_back(change);
     } else if (u < r.remove + r.move) {
       for (int attempt = 0; attempt < 10; ++attempt) {
         const double a = rng.Uniform(0, 2 * M_PI), d = rng.Uniform(0.6, 2.5);
@@ -565,6 +616,9 @@ void ApplyChanges(Scene& s, Builder& b, const SceneOptions& o) {
         if (b.RouteDistance(c) < 2.4) continue;
         TransformObject(s, ob, shift, rng.Uniform(-0.6, 0.6));
         s.num_changed++;
+        change.kind = ObjectChange::Kind::kMoved;
+        change.after = ObjectBounds(s, ob);
+        s.object_changes.push_back(change);
         break;
       }
     }
@@ -596,6 +650,12 @@ void ApplyChanges(Scene& s, Builder& b, const SceneOptions& o) {
     if (s.kind == SceneKind::kLab) AddClutter(b, x, y, true);
     else AddBridgeClutter(b, x, y);
     s.num_changed++;
+    ObjectChange change;
+    change.kind = ObjectChange::Kind::kAdded;
+    change.id = "s" + std::to_string(o.session) + "a" + std::to_string(i);
+    change.type = b.objects().back().type;
+    change.after = ObjectBounds(s, b.objects().back());
+    s.object_changes.push_back(change);
   }
   // Lighting and exposure.
   Rng lr(Hash(o.seed, static_cast<std::uint64_t>(o.session), 0x116u));
@@ -607,7 +667,95 @@ void ApplyChanges(Scene& s, Builder& b, const SceneOptions& o) {
   s.lighting.exposure = 1.0f + k * static_cast<float>(lr.Uniform(-1, 1));
 }
 
-/// Damage accumulates: session s carries the patches of sessions 1..s.
+const char* DamageKindName(DamagePatch::Kind k) {
+  switch (k) {
+    case DamagePatch::Kind::kSpall: return "spall";
+    case DamagePatch::Kind::kCracks: return "cracks";
+    case DamagePatch::Kind::kEfflorescence: return "efflorescence";
+    case DamagePatch::Kind::kRust: return "rust";
+  }
+  return "?";
+}
+
+/// Point of a vertical box face (0..3) at surface coordinates u (along the face, from its
+/// start) and v (up from its bottom), metres; and the face's outward normal.
+Vector3f FacePoint(const Primitive& p, int face, float u, float v) {
+  const int a = face / 2, bax = a == 0 ? 1 : 0;
+  Vector3f q = Vector3f::Zero();
+  q[a] = (face % 2 == 0 ? -1.0f : 1.0f) * p.half[a];
+  q[bax] = u - p.half[bax];
+  q.z() = v - p.half.z();
+  return p.center + p.R_world_local * q;
+}
+Vector3f FaceNormal(const Primitive& p, int face) {
+  return p.R_world_local.col(face / 2) * (face % 2 == 0 ? -1.0f : 1.0f);
+}
+
+DamageTruth PatchTruth(const DamagePatch& d, const Primitive& p, int session) {
+  DamageTruth t;
+  t.kind = DamageKindName(d.kind);
+  t.center = FacePoint(p, d.face, d.center_uv.x() - 37.0f * static_cast<float>(d.face), d.center_uv.y());
+  t.normal = FaceNormal(p, d.face);
+  t.radius = d.radius;
+  t.depth = d.depth;
+  t.session = session;
+  t.texture_only = d.depth <= 0.0f;
+  return t;
+}
+
+/// Site of the --growing-spall patch: a point 1.4 m above the ground on a vertical concrete
+/// face that looks at the route from 2.5-7 m with nothing in between; the nearest such,
+/// preferring the start of the route (so short sessions pass it too).
+bool GrowingSpallSite(const Scene& s, const Builder& b, const std::vector<int>& candidates, size_t num_structure,
+                      float radius, int* prim, int* face, float* u, float* v) {
+  struct Site {
+    double distance;
+    int prim, face;
+    float u, v;
+  };
+  std::vector<Site> sites;
+  for (int i : candidates) {
+    const Primitive& p = s.prims[static_cast<size_t>(i)];
+    for (int f = 0; f < 4; ++f) {
+      const int bax = f / 2 == 0 ? 1 : 0;
+      const float su = 2 * p.half[bax], sv = 2 * p.half.z();
+      const float vv = 1.4f - (p.center.z() - p.half.z());
+      if (vv < radius + 0.05f || vv > sv - radius - 0.05f || std::abs(FaceNormal(p, f).z()) > 0.1f) continue;
+      for (float uu = radius + 0.1f; uu <= su - radius - 0.1f; uu += 0.5f) {
+        const Vector3f c = FacePoint(p, f, uu, vv), n = FaceNormal(p, f);
+        const double d = b.RouteDistance(Vector2d(c.x(), c.y()));
+        const Vector3f out = c + 0.5f * n;
+        if (d < 2.5 || d > 7.0 || b.RouteDistance(Vector2d(out.x(), out.y())) > d - 0.25) continue;
+        sites.push_back({d + 0.5 * std::abs(b.RouteArcLength(Vector2d(c.x(), c.y())) - 5.0), i, f, uu, vv});
+      }
+    }
+  }
+  std::stable_sort(sites.begin(), sites.end(), [](const Site& x, const Site& y) { return x.distance < y.distance; });
+  for (const Site& site : sites) {
+    const Primitive& p = s.prims[static_cast<size_t>(site.prim)];
+    const Vector3f c = FacePoint(p, site.face, site.u, site.v);
+    const Vector2d foot = b.NearestRoutePoint(Vector2d(c.x(), c.y()));
+    Ray ray;
+    ray.origin = Vector3f(static_cast<float>(foot.x()), static_cast<float>(foot.y()), 1.7f);
+    ray.dir = (c - ray.origin).normalized();
+    ray.t_max = (c - ray.origin).norm() - 0.05f;
+    bool blocked = false;
+    for (size_t k = 0; k < num_structure && !blocked; ++k) {
+      Hit hit;
+      blocked = static_cast<int>(k) != site.prim && IntersectPrimitive(s.prims[k], ray, &hit);
+    }
+    if (blocked) continue;
+    *prim = site.prim;
+    *face = site.face;
+    *u = site.u;
+    *v = site.v;
+    return true;
+  }
+  return false;
+}
+
+/// Damage accumulates: session s carries the patches of sessions 1..s. Spalls are cavities
+/// (depth 2-8 cm) with rubble on the ground below; the other kinds are texture only.
 void AddDamage(Scene& s, Builder& b, const SceneOptions& o) {
   const ChangeRates r = Rates(o.changes);
   std::vector<int> candidates;
@@ -622,6 +770,7 @@ void AddDamage(Scene& s, Builder& b, const SceneOptions& o) {
     }
   }
   if (candidates.empty()) return;
+  const size_t num_structure = s.prims.size();  // before any rubble: the same in every session
   for (int session = 1; session <= o.session; ++session) {
     Rng rng(Hash(o.seed, static_cast<std::uint64_t>(session), 0xDA3Au));
     for (int n = 0; n < static_cast<int>(r.damage); ++n) {
@@ -630,37 +779,78 @@ void AddDamage(Scene& s, Builder& b, const SceneOptions& o) {
       const int face = rng.UniformInt(0, 3);  // vertical faces
       const int a = face / 2, bax = a == 0 ? 1 : 0;
       const float su = 2 * p.half[bax], sv = 2 * p.half.z();
-      const float radius = static_cast<float>(rng.Uniform(0.15, 0.5));
-      const float u = static_cast<float>(rng.Uniform(0, 1)) * su, v = std::min(sv, static_cast<float>(rng.Uniform(0.3, 3.0)));
+      float radius = static_cast<float>(rng.Uniform(0.15, 0.5));
+      float u = static_cast<float>(rng.Uniform(0, 1)) * su, v = std::min(sv, static_cast<float>(rng.Uniform(0.3, 3.0)));
       DamagePatch d;
       d.kind = static_cast<DamagePatch::Kind>(rng.UniformInt(0, 3));
       d.primitive = prim;
       d.face = face;
+      d.seed = static_cast<std::uint32_t>(rng.Next());
+      if (d.kind == DamagePatch::Kind::kSpall) {
+        // A cavity must lie inside its face (and the rubble below it).
+        radius = std::min(radius, 0.5f * std::min(su, sv) - 0.03f);
+        if (radius >= 0.1f) {
+          u = std::clamp(u, radius + 0.02f, su - radius - 0.02f);
+          v = std::clamp(v, radius + 0.02f, sv - radius - 0.02f);
+          d.depth = std::min(0.02f + 0.06f * HashToUnit(Mix64(d.seed)), p.half[a]);
+        } else {
+          radius = std::max(radius, 0.05f);
+        }
+      }
       d.center_uv = Eigen::Vector2f(u + 37.0f * static_cast<float>(face), v);
       d.radius = radius;
-      d.seed = static_cast<std::uint32_t>(rng.Next());
       s.damage.push_back(d);
-      if (d.kind == DamagePatch::Kind::kSpall) {
-        // Geometry: a delaminated slab proud of the face, debris on the ground below it.
-        Vector3f q = Vector3f::Zero();
-        const float sgn = face % 2 == 0 ? -1.0f : 1.0f;
-        q[a] = sgn * (p.half[a] + 0.03f);
-        q[bax] = u - p.half[bax];
-        q.z() = v - p.half.z();
-        const Vector3f centre = p.center + p.R_world_local * q;
-        Vector3f half = Vector3f::Constant(radius * 0.6f);
-        half[a] = 0.03f;
-        b.BeginObject(false, centre);
-        b.Box(centre, half, Material::kConcrete, 0.0, p.R_world_local);
-        const Vector3f out = p.R_world_local.col(a) * sgn;
+      s.damage_truth.push_back(PatchTruth(d, p, session));
+      if (d.depth > 0.0f) {
+        const Vector3f centre = s.damage_truth.back().center, out = s.damage_truth.back().normal;
         const Vector3f ground(centre.x() + 0.5f * out.x(), centre.y() + 0.5f * out.y(), 0.05f);
-        if (centre.z() < 4.0f) b.Sphere(ground, 0.12f, Material::kConcrete);
+        if (centre.z() < 4.0f) {
+          b.BeginObject(false, ground, "debris");
+          b.Sphere(ground, 0.12f, Material::kConcrete);
+          DamageTruth rubble;
+          rubble.kind = "debris";
+          rubble.center = ground;
+          rubble.radius = 0.12f;
+          rubble.height = 0.17f;
+          rubble.session = session;
+          s.damage_truth.push_back(rubble);
+        }
       }
+    }
+  }
+  if (o.growing_spall_m > 0 && o.session >= 1) {
+    constexpr float kRadius = 0.3f;
+    int prim = -1, face = 0;
+    float u = 0, v = 0;
+    if (GrowingSpallSite(s, b, candidates, num_structure, kRadius, &prim, &face, &u, &v)) {
+      const Primitive& p = s.prims[static_cast<size_t>(prim)];
+      DamagePatch d;
+      d.kind = DamagePatch::Kind::kSpall;
+      d.primitive = prim;
+      d.face = face;
+      d.center_uv = Eigen::Vector2f(u + 37.0f * static_cast<float>(face), v);
+      d.radius = kRadius;
+      d.seed = static_cast<std::uint32_t>(Hash(o.seed, 0x6A0Bu));
+      d.depth = std::min(static_cast<float>(o.growing_spall_m) * static_cast<float>(o.session), p.half[face / 2]);
+      s.damage.push_back(d);
+      DamageTruth t = PatchTruth(d, p, 1);
+      t.grew = o.session >= 2;
+      t.growing = true;
+      s.damage_truth.push_back(t);
     }
   }
 }
 
 }  // namespace
+
+void Scene::ApplyDamageGeometry(const Ray& ray, Hit* hit) const {
+  if (hit->primitive < 0 || static_cast<size_t>(hit->primitive) >= damage_by_prim.size()) return;
+  for (int index : damage_by_prim[static_cast<size_t>(hit->primitive)]) {
+    const DamagePatch& d = damage[static_cast<size_t>(index)];
+    if (d.depth <= 0.0f || d.face != hit->face) continue;
+    if (IntersectCavity(prims[static_cast<size_t>(hit->primitive)], ray, d.center_uv, d.radius, d.depth, hit)) return;
+  }
+}
 
 void Scene::Finalize() {
   std::vector<std::vector<int>> by_source(prims.size());

@@ -43,7 +43,35 @@ struct SceneOptions {
   TextureLevel texture = TextureLevel::kNormal;
   double darkness = 0.0;        ///< [0, 1): extra underexposure of shaded regions
   ChangeLevel changes = ChangeLevel::kSome;
+  /// > 0: one spall on a face in full view of the route, absent in session 0, whose depth is
+  /// this many metres times the session index (it deepens by this much per visit).
+  double growing_spall_m = 0.0;
   int session = 0;              ///< which session's state to build (0 = base)
+};
+
+/// Ground truth of one object that differs from the base scene (session 0), asset frame.
+struct ObjectChange {
+  enum class Kind { kMoved, kRemoved, kAdded };
+  Kind kind = Kind::kMoved;
+  std::string id;    ///< "o<k>": base object k; "s<session>a<k>": object k added in that session
+  std::string type;  ///< "barrel", "crate", "van", ...
+  /// Axis-aligned bounds over the object's primitives in the base scene / in this session
+  /// (empty boxes when absent: added / removed).
+  Eigen::AlignedBox3f before, after;
+};
+
+/// Ground truth of one damage patch of this session's scene, asset frame.
+struct DamageTruth {
+  std::string kind;      ///< "spall", "cracks", "efflorescence", "rust", or "debris" (a spall's rubble)
+  Eigen::Vector3f center = Eigen::Vector3f::Zero();  ///< on the intact surface (debris: its top)
+  Eigen::Vector3f normal = Eigen::Vector3f::UnitZ();  ///< outward, unit
+  float radius = 0;      ///< m
+  float depth = 0;       ///< m, of the geometry below the intact surface (spall cavity)
+  float height = 0;      ///< m, of the geometry above it (debris above the ground)
+  int session = 0;       ///< the session that introduced it
+  bool grew = false;     ///< deeper in this session than in the previous one
+  bool texture_only = false;  ///< no geometry: appearance only (cracks, efflorescence, rust)
+  bool growing = false;  ///< the --growing-spall patch
 };
 
 struct Scene {
@@ -61,10 +89,19 @@ struct Scene {
   int num_objects = 0;
   int num_movable = 0;
   int num_changed = 0;                 ///< objects moved/removed/added in this session
+  std::vector<ObjectChange> object_changes;  ///< against session 0, in object order
+  std::vector<DamageTruth> damage_truth;     ///< every patch (and debris) of this session
 
   /// Builds the BVH and damage index; call once after filling prims/damage.
   void Finalize();
-  bool Cast(const Ray& ray, Hit* hit, std::int32_t hint = -1) const { return bvh.Intersect(ray, hit, hint); }
+  /// Nearest hit, with the damage geometry (spall cavities) applied.
+  bool Cast(const Ray& ray, Hit* hit, std::int32_t hint = -1) const {
+    if (!bvh.Intersect(ray, hit, hint)) return false;
+    ApplyDamageGeometry(ray, hit);
+    return true;
+  }
+  /// Moves a hit on an intact face into the spall cavity it falls in, if any.
+  void ApplyDamageGeometry(const Ray& ray, Hit* hit) const;
   Material MaterialOf(const Hit& hit) const {
     return static_cast<Material>(prims[static_cast<size_t>(hit.primitive)].material);
   }

@@ -88,6 +88,7 @@ Image CameraRenderer::Render(const Scene& scene, const Pose& T_asset_camera, flo
           Hit hit;
           float radiance;
           if (scene.bvh.IntersectCandidates(ray, cand, near, &hit)) {
+            scene.ApplyDamageGeometry(ray, &hit);
             const float cos_inc = std::max(std::abs(hit.normal.dot(ray.dir)), 0.15f);
             const float footprint = hit.t * pixel_angle_[i] / cos_inc;
             const Eigen::Vector3f p = ray.origin + hit.t * ray.dir;

@@ -28,6 +28,46 @@ std::string Json(double v) {
   return s.str();
 }
 std::string Json(const std::string& v) { return "\"" + v + "\""; }
+std::string JsonVec(const Eigen::Vector3f& v) {
+  std::ostringstream s;
+  s << std::setprecision(7) << "[" << v.x() << ", " << v.y() << ", " << v.z() << "]";
+  return s.str();
+}
+std::string JsonBox(const Eigen::AlignedBox3f& b) {
+  if (b.isEmpty()) return "null";
+  return "{\"min\": " + JsonVec(b.min()) + ", \"max\": " + JsonVec(b.max()) + "}";
+}
+const char* ObjectChangeName(ObjectChange::Kind k) {
+  switch (k) {
+    case ObjectChange::Kind::kMoved: return "moved";
+    case ObjectChange::Kind::kRemoved: return "removed";
+    case ObjectChange::Kind::kAdded: return "added";
+  }
+  return "?";
+}
+/// Per-session truth: objects that differ from session 0 and every damage patch present.
+std::string JsonTruth(const SessionSummary& s) {
+  std::ostringstream j;
+  j << ",\n     \"changes\": [";
+  for (size_t i = 0; i < s.object_changes.size(); ++i) {
+    const ObjectChange& c = s.object_changes[i];
+    j << (i ? ",\n       " : "\n       ") << "{\"id\": " << Json(c.id) << ", \"kind\": " << Json(ObjectChangeName(c.kind))
+      << ", \"object\": " << Json(c.type) << ", \"before\": " << JsonBox(c.before) << ", \"after\": " << JsonBox(c.after)
+      << "}";
+  }
+  j << "],\n     \"damage\": [";
+  for (size_t i = 0; i < s.damage.size(); ++i) {
+    const DamageTruth& d = s.damage[i];
+    j << (i ? ",\n       " : "\n       ") << "{\"kind\": " << Json(d.kind) << ", \"center\": " << JsonVec(d.center)
+      << ", \"normal\": " << JsonVec(d.normal) << ", \"radius\": " << Json(d.radius) << ", \"depth\": " << Json(d.depth)
+      << ", \"height\": " << Json(d.height) << ", \"session\": " << d.session << ", \"grew\": " << (d.grew ? "true" : "false")
+      << ", \"growing\": " << (d.growing ? "true" : "false") << ", \"texture_only\": " << (d.texture_only ? "true" : "false")
+      << "}";
+  }
+  j << "]";
+  return j.str();
+}
+
 std::string JsonPose(const Pose& T) {
   std::ostringstream s;
   s << std::setprecision(12) << "[";
@@ -59,6 +99,10 @@ Status WriteScenario(const SimOptions& o, const std::vector<SessionSummary>& ses
   j << "],\n  \"drift_percent\": " << Json(o.drift_percent) << ",\n";
   j << "  \"offset_m\": [" << Json(o.offset_min) << ", " << Json(o.offset_max) << "],\n";
   j << "  \"changes\": " << Json(ChangeLevelName(o.changes)) << ",\n";
+  j << "  \"growing_spall_m\": " << Json(o.growing_spall_m) << ",\n";
+  j << "  \"truth\": \"per session, asset frame: 'changes' = objects that differ from session 0 (bounding boxes "
+       "before = in session 0, after = in this session), 'damage' = every damage patch present (cumulative; "
+       "spall depth below the intact surface, debris height above the ground, the session that introduced it)\",\n";
   j << "  \"texture\": " << Json(TextureName(o.texture)) << ",\n";
   j << "  \"lidar_dropout\": " << Json(o.lidar_dropout) << ",\n  \"darkness\": " << Json(o.darkness) << ",\n";
   j << "  \"foreign\": " << (o.foreign ? "true" : "false") << ",\n  \"chain\": " << (o.chain ? "true" : "false") << ",\n";
@@ -78,7 +122,8 @@ Status WriteScenario(const SimOptions& o, const std::vector<SessionSummary>& ses
       << ", \"duration_s\": " << Json(s.duration) << ", \"path_length_m\": " << Json(s.path_length)
       << ", \"drift_max_error_m\": " << Json(s.drift_max_error) << ", \"changed_objects\": " << s.changed_objects
       << ", \"damage_patches\": " << s.damage_patches << ", \"mean_points_per_scan\": " << Json(s.mean_points_per_scan)
-      << ",\n     \"T_world_asset\": " << JsonPose(s.T_world_asset) << "}" << (i + 1 < sessions.size() ? "," : "") << "\n";
+      << ",\n     \"T_world_asset\": " << JsonPose(s.T_world_asset) << JsonTruth(s) << "}"
+      << (i + 1 < sessions.size() ? "," : "") << "\n";
   }
   j << "  ]\n}\n";
   std::ofstream f(o.out / "scenario.json");
@@ -114,10 +159,13 @@ Result<SessionSummary> SimulateSession(const SimOptions& o, int index, const Sim
   so.texture = o.texture;
   so.darkness = o.darkness;
   so.changes = o.changes;
+  so.growing_spall_m = o.growing_spall_m;
   so.session = sum.foreign ? 0 : index;
   const Scene scene = BuildScene(so);
   sum.changed_objects = scene.num_changed;
   sum.damage_patches = scene.damage.size();
+  sum.object_changes = scene.object_changes;
+  sum.damage = scene.damage_truth;
 
   MotionOptions mo;
   mo.speed = o.speed;
@@ -233,6 +281,7 @@ Status SimOptions::Validate() const {
   if (!(offset_min >= 0 && offset_max >= offset_min && offset_max <= 1e5)) {
     return InvalidArgument("--offset must be MIN-MAX metres with 0 <= MIN <= MAX");
   }
+  if (!(growing_spall_m >= 0 && growing_spall_m <= 0.05)) return InvalidArgument("--growing-spall must be in [0, 0.05] m");
   if (!(lidar_dropout >= 0 && lidar_dropout < 1)) return InvalidArgument("--lidar-dropout must be in [0, 1)");
   if (!(darkness >= 0 && darkness <= 0.95)) return InvalidArgument("--darkness must be in [0, 0.95]");
   if (width < 64 || height < 48 || width > 4096 || height > 4096) return InvalidArgument("image size out of range");

@@ -29,6 +29,7 @@ struct SimOptions {
   std::vector<RouteMode> routes = {RouteMode::kSame};
   double drift_percent = 1.0;      ///< max position error / path length, percent
   double offset_min = 10.0, offset_max = 100.0;  ///< m, world-frame offset range
+  double growing_spall_m = 0.0;    ///< > 0: one spall deepening this much per session, m
   ChangeLevel changes = ChangeLevel::kSome;
   TextureLevel texture = TextureLevel::kNormal;
   double lidar_dropout = 0.0;      ///< fraction of returns lost
@@ -61,6 +62,8 @@ struct SessionSummary {
   Pose T_world_asset = Pose::Identity();
   int changed_objects = 0;
   size_t damage_patches = 0;
+  std::vector<ObjectChange> object_changes;  ///< against session 0 (scenario.json "changes")
+  std::vector<DamageTruth> damage;           ///< every patch present (scenario.json "damage")
   double mean_points_per_scan = 0;
   double seconds = 0;              ///< wall time to simulate
 };

@@ -41,6 +41,9 @@ struct DamagePatch {
   Eigen::Vector2f center_uv = Eigen::Vector2f::Zero();  ///< metres
   float radius = 0.3f;                                  ///< metres
   std::uint32_t seed = 0;
+  /// Spalls: depth of the cavity (a flat-bottomed disc of `radius` recessed into the face),
+  /// metres; 0 = texture only (cracks, efflorescence, rust, or a face too small to recess).
+  float depth = 0.0f;
 };
 
 struct SurfacePoint {

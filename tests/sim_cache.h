@@ -61,7 +61,7 @@ inline std::string Hex(std::uint64_t v) {
 /// Every field of SimOptions but `out`, in a fixed order. When SimOptions gains a field,
 /// the size check below fails to compile: add the field here.
 inline std::string OptionsKey(const sim::SimOptions& o) {
-  static_assert(sizeof(sim::SimOptions) == 272,
+  static_assert(sizeof(sim::SimOptions) == 280,
                 "sim::SimOptions changed: add the new field to tests/sim_cache.h OptionsKey");
   std::ostringstream k;
   k.precision(17);
@@ -69,7 +69,7 @@ inline std::string OptionsKey(const sim::SimOptions& o) {
     << "|v=" << o.speed << "|routes=";
   for (sim::RouteMode r : o.routes) k << sim::RouteModeName(r) << ",";
   k << "|drift=" << o.drift_percent << "|offset=" << o.offset_min << "-" << o.offset_max
-    << "|changes=" << sim::ChangeLevelName(o.changes) << "|texture=" << static_cast<int>(o.texture)
+    << "|changes=" << sim::ChangeLevelName(o.changes) << "|growing=" << o.growing_spall_m << "|texture=" << static_cast<int>(o.texture)
     << "|dropout=" << o.lidar_dropout << "|dark=" << o.darkness << "|foreign=" << o.foreign
     << "|chain=" << o.chain << "|cam=" << o.width << "x" << o.height << "f" << o.focal << "dist" << o.distortion
     << "|rates=" << o.camera_rate << "," << o.lidar_rate << "|fmt=" << o.image_format << "," << o.scan_format

@@ -524,6 +524,87 @@ TEST(SimScenario, ChangesMoveObjectsAndAddDamage) {
   EXPECT_EQ(none.prims.size(), s0.prims.size());
 }
 
+TEST(SimScenario, SpallsAreCavitiesOfTheirDepth) {
+  SceneOptions so;
+  so.kind = SceneKind::kLab;
+  so.changes = ChangeLevel::kNone;
+  so.growing_spall_m = 0.01;
+  so.session = 0;
+  EXPECT_TRUE(BuildScene(so).damage_truth.empty());  // the growing spall is absent in session 0
+  for (int session : {1, 3}) {
+    so.session = session;
+    const Scene s = BuildScene(so);
+    ASSERT_EQ(s.damage_truth.size(), 1u);
+    const DamageTruth& d = s.damage_truth.front();
+    EXPECT_TRUE(d.growing);
+    EXPECT_EQ(d.grew, session >= 2);
+    EXPECT_NEAR(d.depth, 0.01 * session, 1e-6);
+    // A ray along -normal at the centre ends `depth` behind the intact face; beside the
+    // cavity it ends on the face.
+    const Eigen::Vector3f from = d.center + 1.0f * d.normal;
+    Ray ray;
+    ray.origin = from;
+    ray.dir = -d.normal;
+    Hit hit;
+    ASSERT_TRUE(s.Cast(ray, &hit));
+    EXPECT_NEAR(hit.t, 1.0f + d.depth, 2e-3f);
+    EXPECT_GT(hit.normal.dot(d.normal), 0.99f);
+    Eigen::Vector3f side = d.normal.cross(Eigen::Vector3f::UnitZ()).normalized();
+    ray.origin = from + (d.radius + 0.05f) * side;
+    ASSERT_TRUE(s.Cast(ray, &hit));
+    EXPECT_NEAR(hit.t, 1.0f, 2e-3f);
+    // A grazing ray entering near the rim ends inside the cavity (on its wall when deep
+    // enough), between the face and the bottom.
+    const Eigen::Vector3f entry = d.center + 0.7f * d.radius * side;
+    ray.dir = (-d.normal + 4.0f * side).normalized();
+    ray.origin = entry - 1.0f * ray.dir;
+    ASSERT_TRUE(s.Cast(ray, &hit));
+    const Eigen::Vector3f end = ray.origin + hit.t * ray.dir;
+    const float depth = (d.center - end).dot(d.normal);
+    EXPECT_GT(depth, 0.0f);
+    EXPECT_LT(depth, d.depth + 1e-3f);
+    if (session == 3) {
+      EXPECT_LT(hit.normal.dot(d.normal), 0.5f) << "the wall, not the bottom";
+    }
+  }
+}
+
+TEST(SimScenario, ScenarioJsonListsEveryChangeWithItsGeometry) {
+  const fs::path dir = TempDir("truth");
+  SimOptions o = SmallOptions(dir, SceneKind::kLab, 3, 2.0);
+  o.changes = ChangeLevel::kMany;
+  o.growing_spall_m = 0.01;
+  o.write_images = false;
+  auto r = Simulate(o);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  std::ifstream f(dir / "scenario.json");
+  std::stringstream text;
+  text << f.rdbuf();
+  const std::string j = text.str();
+  EXPECT_NE(j.find("\"growing_spall_m\": 0.01"), std::string::npos);
+  EXPECT_NE(j.find("\"kind\": \"removed\""), std::string::npos);
+  EXPECT_NE(j.find("\"growing\": true"), std::string::npos);
+  EXPECT_NE(j.find("\"texture_only\": true"), std::string::npos);
+  // The summaries carry the same truth: session 0 has none, later sessions accumulate damage.
+  ASSERT_EQ(r->size(), 3u);
+  EXPECT_TRUE((*r)[0].object_changes.empty());
+  EXPECT_TRUE((*r)[0].damage.empty());
+  EXPECT_GT((*r)[1].object_changes.size(), 0u);
+  EXPECT_GT((*r)[2].damage.size(), (*r)[1].damage.size());
+  for (const auto& c : (*r)[1].object_changes) {
+    EXPECT_EQ(c.before.isEmpty(), c.kind == ObjectChange::Kind::kAdded) << c.id;
+    EXPECT_EQ(c.after.isEmpty(), c.kind == ObjectChange::Kind::kRemoved) << c.id;
+  }
+  int grew = 0;
+  for (const auto& d : (*r)[2].damage) {
+    EXPECT_NEAR(d.normal.norm(), 1.0f, 1e-4f);
+    EXPECT_EQ(d.texture_only, d.depth == 0 && d.height == 0);
+    grew += d.grew;
+  }
+  EXPECT_EQ(grew, 1);  // the growing spall
+  fs::remove_all(dir);
+}
+
 TEST(SimScenario, DeterministicForASeed) {
   const fs::path d1 = TempDir("det1"), d2 = TempDir("det2");
   for (const auto& d : {d1, d2}) {
