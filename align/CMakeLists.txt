@@ -10,3 +10,4 @@ if(VLMA_ALIGN_SOURCES)
   target_link_libraries(vlma_align PUBLIC vlma_io vlma_core
     PRIVATE ${OpenCV_LIBS} Ceres::ceres OpenMP::OpenMP_CXX)
 endif()
+add_subdirectory(changes)
