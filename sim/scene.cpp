@@ -726,7 +726,7 @@ bool GrowingSpallSite(const Scene& s, const Builder& b, const std::vector<int>& 
         const double d = b.RouteDistance(Vector2d(c.x(), c.y()));
         const Vector3f out = c + 0.5f * n;
         if (d < 2.5 || d > 7.0 || b.RouteDistance(Vector2d(out.x(), out.y())) > d - 0.25) continue;
-        sites.push_back({d + 0.5 * std::abs(b.RouteArcLength(Vector2d(c.x(), c.y())) - 5.0), i, f, uu, vv});
+        sites.push_back({d + 2.0 * std::abs(b.RouteArcLength(Vector2d(c.x(), c.y())) - 5.0), i, f, uu, vv});
       }
     }
   }
