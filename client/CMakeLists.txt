@@ -30,8 +30,9 @@ if(TARGET vlma_tar)
   target_link_libraries(vlma_client_util PUBLIC vlma_tar)
 endif()
 
-add_executable(vlma main.cpp offline.cpp outputs.cpp remote.cpp)
+find_package(jsoncpp CONFIG REQUIRED) # libjsoncpp-dev (changes.json)
+add_executable(vlma main.cpp offline.cpp outputs.cpp remote.cpp changes.cpp change_outputs.cpp)
 target_include_directories(vlma PRIVATE ${PROJECT_SOURCE_DIR})
 target_include_directories(vlma SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
-target_link_libraries(vlma PRIVATE vlma_client_util vlma_proto gRPC::grpc++ vlma_align vlma_io vlma_core
-  ${OpenCV_LIBS})
+target_link_libraries(vlma PRIVATE vlma_client_util vlma_proto gRPC::grpc++ vlma_changes vlma_align vlma_io vlma_core
+  ${OpenCV_LIBS} JsonCpp::JsonCpp)

@@ -10,6 +10,7 @@
 #include <vector>
 
 #include "client/bag_commands.h"
+#include "client/changes.h"
 #include "client/offline.h"
 #include "client/remote.h"
 
@@ -56,6 +57,7 @@ struct CommandLine {
   JobsArgs jobs;
   HistoryArgs history;
   ExportArgs export_args;
+  ChangesOfflineArgs changes_offline;
 };
 
 int Usage(const std::string& command, const std::string& message) {
@@ -141,6 +143,11 @@ int main(int argc, char** argv) {
   CLI::App* plot = app.add_subcommand("plot", "top-down figure of trajectories given in one frame");
   DefinePlotArgs(*plot, cl.plot);
   commands.emplace_back(plot, [&] { return PlotCommand(cl.plot); });
+  CLI::App* changes = app.add_subcommand(
+      "changes", "changes between two aligned session folders (offline: --reference REF --target TGT --alignment OUT "
+                 "--out DIR): changes.json, change_map.ply, changes.png, before/after images");
+  AddChangesOfflineOptions(*changes, cl.changes_offline);
+  commands.emplace_back(changes, [&] { return RunChangesOffline(cl.changes_offline); });
 
   CLI::App* inspect = app.add_subcommand("inspect", "topics, types, counts, rates, time span and tf frames of a bag, and "
                                                    "the vlma import command for it");
@@ -204,7 +211,7 @@ int main(int argc, char** argv) {
   }
   for (auto& [sub, run] : commands) {
     if (!sub->parsed()) continue;
-    const bool offline = sub == evaluate || sub == plot || sub == inspect || sub == import_bag;
+    const bool offline = sub == evaluate || sub == plot || sub == changes || sub == inspect || sub == import_bag;
     if (offline && RemoteOptionsGiven(app)) {
       return Usage(sub->get_name(), "--server/--json/--timeout before '" + sub->get_name() +
                                         "' are for remote commands; the offline command takes its own options "

@@ -4,7 +4,8 @@ add_library(vlma_io
   image.cpp
   yaml_reader.cpp
   calibration.cpp
-  session.cpp)
+  session.cpp
+  covariance.cpp)
 target_include_directories(vlma_io PUBLIC ${PROJECT_SOURCE_DIR})
 target_include_directories(vlma_io SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 find_package(yaml-cpp REQUIRED)  # libyaml-cpp-dev: every YAML but OpenCV FileStorage files

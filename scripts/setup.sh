@@ -14,6 +14,7 @@ PACKAGES=(
   zlib1g-dev curl python3
   libcli11-dev                       # command lines of vlma and vlma-sim (subcommands, --help)
   libyaml-cpp-dev                    # YAML of ROS camera_info, Kalibr, metadata.yaml, rosbag2
+  libjsoncpp-dev                     # changes.json (vlma changes) and the change benchmark scorer
   # ROS 1 bags (io/bag/): Debian's rosbag storage library and message headers, no ROS runtime;
   # its bag.h includes pluginlib, class_loader and rcpputils headers.
   librosbag-storage-dev pluginlib-dev libclass-loader-dev librcpputils-dev
