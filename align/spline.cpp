@@ -8,7 +8,9 @@
 #include <memory>
 #include <string>
 
+#include <Eigen/Cholesky>
 #include <ceres/autodiff_cost_function.h>
+#include <ceres/crs_matrix.h>
 #include <ceres/loss_function.h>
 #include <ceres/manifold.h>
 #include <ceres/problem.h>
@@ -369,23 +371,138 @@ void CopySummary(const ceres::Solver::Summary& s, SplineFitSummary* out) {
   out->message = s.message;
 }
 
+// Covariance of the solved problem's blocks (see SplineCovariance): dense normal equations
+// over the given parameter blocks, robust loss applied, scaled by the variance factor of the
+// measurement residuals.
+SplineCovariance EstimateCovariance(ceres::Problem& problem, const std::vector<double*>& blocks,
+                                    const std::vector<ceres::ResidualBlockId>& measurements,
+                                    const std::vector<ceres::ResidualBlockId>& priors, const Eigen::Vector3d& centre,
+                                    const std::vector<TimeNs>& times) {
+  SplineCovariance out;
+  out.centre = centre;
+  ceres::Problem::EvaluateOptions eo;
+  eo.parameter_blocks = blocks;
+  eo.residual_blocks = measurements;
+  eo.residual_blocks.insert(eo.residual_blocks.end(), priors.begin(), priors.end());
+  eo.apply_loss_function = true;
+  std::vector<double> residuals;
+  ceres::CRSMatrix crs;
+  if (!problem.Evaluate(eo, nullptr, &residuals, nullptr, &crs)) return out;
+  Eigen::MatrixXd J = Eigen::MatrixXd::Zero(crs.num_rows, crs.num_cols);
+  for (int r = 0; r < crs.num_rows; ++r) {
+    for (int k = crs.rows[static_cast<size_t>(r)]; k < crs.rows[static_cast<size_t>(r) + 1]; ++k) {
+      J(r, crs.cols[static_cast<size_t>(k)]) = crs.values[static_cast<size_t>(k)];
+    }
+  }
+  // Every residual block is [translation (3); rotation (3)]. Two variance components, one per
+  // kind (the options' sigmas fix their ratio only as a first guess), estimated from the
+  // measurement residuals and applied to measurement and smoothness rows alike; a few
+  // rounds, each reweighting the normal equations with the previous estimate.
+  const size_t n_meas = measurements.size();
+  const auto is_rotation = [](Eigen::Index row) { return row % 6 >= 3; };
+  double ss[2] = {0.0, 0.0};
+  for (size_t i = 0; i < 6 * n_meas; ++i) ss[is_rotation(static_cast<Eigen::Index>(i))] += residuals[i] * residuals[i];
+  double factor[2] = {1.0, 1.0}, redundancy[2] = {0.0, 0.0};
+  Eigen::MatrixXd inv;
+  bool estimated = false;
+  for (int round = 0; round < 4; ++round) {
+    Eigen::VectorXd w(J.rows());
+    for (Eigen::Index r = 0; r < J.rows(); ++r) w(r) = 1.0 / factor[is_rotation(r)];
+    const Eigen::MatrixXd A = J.transpose() * w.asDiagonal() * J;
+    const Eigen::LDLT<Eigen::MatrixXd> ldlt(A);
+    if (ldlt.info() != Eigen::Success || !(ldlt.vectorD().array() > 1e-12 * std::max(1.0, A.diagonal().maxCoeff())).all()) {
+      return out;
+    }
+    inv = ldlt.solve(Eigen::MatrixXd::Identity(A.rows(), A.cols()));
+    // Hat-matrix diagonal of the measurement rows: the parameters each component uses up.
+    double used[2] = {0.0, 0.0};
+    for (Eigen::Index r = 0; r < static_cast<Eigen::Index>(6 * n_meas); ++r) {
+      used[is_rotation(r)] += w(r) * J.row(r).dot(inv * J.row(r).transpose());
+    }
+    bool ok = true;
+    for (int c = 0; c < 2; ++c) {
+      redundancy[c] = 3.0 * static_cast<double>(n_meas) - used[c];
+      ok = ok && redundancy[c] >= 3.0;
+    }
+    if (!ok) break;
+    estimated = true;
+    const double next[2] = {ss[0] / redundancy[0], ss[1] / redundancy[1]};
+    const bool stable = std::abs(next[0] / factor[0] - 1) < 0.01 && std::abs(next[1] / factor[1] - 1) < 0.01;
+    factor[0] = next[0];
+    factor[1] = next[1];
+    if (stable) break;
+  }
+  if (estimated) {
+    // Covariance under the final weights.
+    Eigen::VectorXd w(J.rows());
+    for (Eigen::Index r = 0; r < J.rows(); ++r) w(r) = 1.0 / factor[is_rotation(r)];
+    const Eigen::MatrixXd A = J.transpose() * w.asDiagonal() * J;
+    const Eigen::LDLT<Eigen::MatrixXd> ldlt(A);
+    if (ldlt.info() != Eigen::Success) return out;
+    inv = ldlt.solve(Eigen::MatrixXd::Identity(A.rows(), A.cols()));
+    out.variance_factor = factor[0];
+    out.rotation_variance_factor = factor[1];
+    out.redundancy = redundancy[0] + redundancy[1];
+    out.estimated = true;
+    out.translation_redundancy = redundancy[0];
+    out.rotation_redundancy = redundancy[1];
+    // Serial correlation: neighbouring measurements share errors (overlapping aggregates, the
+    // reference's local drift), so they are worth less than independent ones. The lag-1
+    // autocorrelation rho of the time-ordered residuals inflates each component's variance
+    // by (1 + rho) / (1 - rho) (the AR(1) variance inflation of a mean).
+    std::vector<size_t> order(n_meas);
+    for (size_t i = 0; i < n_meas; ++i) order[i] = i;
+    std::sort(order.begin(), order.end(), [&](size_t a, size_t b) { return times[a] < times[b]; });
+    for (int c = 0; c < 2; ++c) {
+      double lag = 0.0, zero = 0.0;
+      for (size_t k = 0; k < n_meas; ++k) {
+        for (size_t a = 0; a < 3; ++a) {
+          const double x = residuals[6 * order[k] + 3 * static_cast<size_t>(c) + a];
+          zero += x * x;
+          if (k + 1 < n_meas) lag += x * residuals[6 * order[k + 1] + 3 * static_cast<size_t>(c) + a];
+        }
+      }
+      const double rho = zero > 0 ? std::clamp(lag / zero, 0.0, 0.9) : 0.0;
+      const double inflation = (1.0 + rho) / (1.0 - rho);
+      (c == 0 ? out.translation_inflation : out.rotation_inflation) = inflation;
+    }
+    for (size_t i = 0; i < n_meas; ++i) {
+      double t2 = 0.0, r2 = 0.0;
+      for (size_t k = 0; k < 3; ++k) {
+        t2 += residuals[6 * i + k] * residuals[6 * i + k];
+        r2 += residuals[6 * i + 3 + k] * residuals[6 * i + 3 + k];
+      }
+      out.translation_residual_sq.push_back(t2 / 3.0);
+      out.rotation_residual_sq.push_back(r2 / 3.0);
+    }
+  }
+  out.control = 0.5 * (inv + inv.transpose());
+  out.valid = out.control.allFinite();
+  return out;
+}
+
 // Robust rigid fit in the centred parameterisation; returns D = T * A_c.
 Rigid<double> SolveRigid(std::span<const RelativePoseMeasurement> ms, const Eigen::Vector3d& centre,
-                         const SplineFitOptions& o, ceres::Solver::Summary* summary, int* residuals) {
+                         const SplineFitOptions& o, ceres::Solver::Summary* summary, int* residuals,
+                         SplineCovariance* covariance) {
   const Pose init = MedoidMeasurement(ms, o);
   const Rigid<double> init_r = ToRigid(init);
   PoseBlock block = ToBlock({init_r.q, init_r.t + init_r.q * centre});
   std::unique_ptr<ceres::LossFunction> loss = MakeLoss(o);
   PoseManifold manifold;
   ceres::Problem problem(ProblemOptions());
+  std::vector<ceres::ResidualBlockId> ids;
   for (const RelativePoseMeasurement& m : ms) {
     auto* cost = new ceres::AutoDiffCostFunction<RigidMeasurementCost, 6, 7>(
         new RigidMeasurementCost{MakeError(m, centre, o)});
-    problem.AddResidualBlock(cost, loss.get(), block.data());
+    ids.push_back(problem.AddResidualBlock(cost, loss.get(), block.data()));
   }
   problem.SetManifold(block.data(), &manifold);
   ceres::Solve(SolverOptions(o, false), &problem, summary);
   *residuals = problem.NumResiduals();
+  std::vector<TimeNs> times;
+  for (const RelativePoseMeasurement& m : ms) times.push_back(m.target_time);
+  if (covariance) *covariance = EstimateCovariance(problem, {block.data()}, ids, {}, centre, times);
   return LoadBlock(block.data());
 }
 
@@ -517,11 +634,14 @@ Result<SplineFitResult> FitSE3Spline(std::span<const RelativePoseMeasurement> ms
 
   ceres::Solver::Summary rigid_summary;
   int rigid_residuals = 0;
-  const Rigid<double> rigid = SolveRigid(ms, centre, o, &rigid_summary, &rigid_residuals);
+  const bool constant = o.mode == SplineMode::kRigid || t_min == t_max;
+  SplineCovariance rigid_covariance;
+  const Rigid<double> rigid = SolveRigid(ms, centre, o, &rigid_summary, &rigid_residuals,
+                                         constant && o.compute_covariance ? &rigid_covariance : nullptr);
   summary.rigid_init_iterations = static_cast<int>(rigid_summary.iterations.size()) - 1;
 
-  const bool constant = o.mode == SplineMode::kRigid || t_min == t_max;
   if (constant) {
+    result.covariance = rigid_covariance;
     summary.degenerate_to_constant = o.mode == SplineMode::kSpline;
     CopySummary(rigid_summary, &summary);
     summary.num_residuals = rigid_residuals;
@@ -551,13 +671,14 @@ Result<SplineFitResult> FitSE3Spline(std::span<const RelativePoseMeasurement> ms
     std::unique_ptr<ceres::LossFunction> loss = MakeLoss(o);
     PoseManifold manifold;
     ceres::Problem problem(ProblemOptions());
+    std::vector<ceres::ResidualBlockId> measurement_ids, prior_ids;
     for (const RelativePoseMeasurement& m : ms) {
       const SegmentPosition pos = Locate(m.target_time, tau1, dt, num_segments);
       auto* cost = new ceres::AutoDiffCostFunction<SplineMeasurementCost, 6, 7, 7, 7, 7>(
           new SplineMeasurementCost{MakeError(m, centre, o), CumulativeBasis(pos.u)});
       const int s = pos.segment;
-      problem.AddResidualBlock(cost, loss.get(), blocks[s].data(), blocks[s + 1].data(),
-                               blocks[s + 2].data(), blocks[s + 3].data());
+      measurement_ids.push_back(problem.AddResidualBlock(cost, loss.get(), blocks[s].data(), blocks[s + 1].data(),
+                                                         blocks[s + 2].data(), blocks[s + 3].data()));
     }
     const ResidualScale smooth_scale{1.0 / o.translation_sigma_m,
                                      1.0 / (o.rotation_sigma_deg * kDegToRad)};
@@ -571,17 +692,17 @@ Result<SplineFitResult> FitSE3Spline(std::span<const RelativePoseMeasurement> ms
                                                           : 0.0;
     if (velocity_weight > 0.0) {
       for (int k = 1; k < num_control; ++k) {
-        problem.AddResidualBlock(new ceres::AutoDiffCostFunction<VelocityCost, 6, 7, 7>(
-                                     new VelocityCost{scaled(velocity_weight)}),
-                                 nullptr, blocks[k - 1].data(), blocks[k].data());
+        prior_ids.push_back(problem.AddResidualBlock(new ceres::AutoDiffCostFunction<VelocityCost, 6, 7, 7>(
+                                                         new VelocityCost{scaled(velocity_weight)}),
+                                                     nullptr, blocks[k - 1].data(), blocks[k].data()));
       }
     }
     if (o.smoothness == SplineSmoothness::kAcceleration && o.smoothness_weight > 0.0) {
       for (int k = 1; k + 1 < num_control; ++k) {
-        problem.AddResidualBlock(new ceres::AutoDiffCostFunction<AccelerationCost, 6, 7, 7, 7>(
-                                     new AccelerationCost{scaled(o.smoothness_weight)}),
-                                 nullptr, blocks[k - 1].data(), blocks[k].data(),
-                                 blocks[k + 1].data());
+        prior_ids.push_back(problem.AddResidualBlock(new ceres::AutoDiffCostFunction<AccelerationCost, 6, 7, 7, 7>(
+                                                         new AccelerationCost{scaled(o.smoothness_weight)}),
+                                                     nullptr, blocks[k - 1].data(), blocks[k].data(),
+                                                     blocks[k + 1].data()));
       }
     }
     for (PoseBlock& b : blocks) problem.SetManifold(b.data(), &manifold);
@@ -589,6 +710,14 @@ Result<SplineFitResult> FitSE3Spline(std::span<const RelativePoseMeasurement> ms
     ceres::Solver::Summary solve_summary;
     ceres::Solve(SolverOptions(o, true), &problem, &solve_summary);
     CopySummary(solve_summary, &summary);
+    if (o.compute_covariance) {
+      std::vector<double*> params;
+      for (PoseBlock& b : blocks) params.push_back(b.data());
+      std::vector<TimeNs> times;
+      for (const RelativePoseMeasurement& m : ms) times.push_back(m.target_time);
+      result.covariance = EstimateCovariance(problem, params, measurement_ids, prior_ids, centre, times);
+      result.covariance.local_bandwidth_s = 2.0 * ToSeconds(dt);
+    }
     summary.num_residuals = problem.NumResiduals();
     summary.num_control_poses = num_control;
     summary.knot_spacing_s = ToSeconds(dt);
@@ -614,9 +743,130 @@ Result<SplineFitResult> FitSE3Spline(std::span<const RelativePoseMeasurement> ms
     result.translation_residual_m.push_back(
         (T * m.anchor_target - m.T_ref_target * m.anchor_target).norm());
   }
+  result.covariance.measurement_sigma_m = o.translation_sigma_m;
+  result.covariance.measurement_sigma_rad = o.rotation_sigma_deg * kDegToRad;
+  if (!result.covariance.translation_residual_sq.empty()) {
+    for (const RelativePoseMeasurement& m : ms) result.covariance.residual_times.push_back(m.target_time);
+  }
+  if (result.covariance.valid && !result.spline.is_constant()) {
+    // RMS rate of change of the curve over its span, for the extrapolation term.
+    const TimeNs h = std::max<TimeNs>(1, std::min<TimeNs>(500'000'000, (t_max - t_min) / 4));
+    double sum_t = 0.0, sum_r = 0.0;
+    for (const RelativePoseMeasurement& m : ms) {
+      const TimeNs a = std::max(t_min, m.target_time - h), b = std::min(t_max, m.target_time + h);
+      if (b <= a) continue;
+      const Pose Ta = result.spline.Evaluate(a), Tb = result.spline.Evaluate(b);
+      const double dt_s = ToSeconds(b - a);
+      sum_t += std::pow((Tb * m.anchor_target - Ta * m.anchor_target).norm() / dt_s, 2);
+      sum_r += std::pow(LogSO3(Tb.linear() * Ta.linear().transpose()).norm() / dt_s, 2);
+    }
+    result.covariance.drift_rate_m_per_s = std::sqrt(sum_t / static_cast<double>(ms.size()));
+    result.covariance.drift_rate_rad_per_s = std::sqrt(sum_r / static_cast<double>(ms.size()));
+  }
   summary.time_ms =
       std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
   return result;
+}
+
+namespace {
+
+/// Value of a spline segment from its four control poses (as SE3Spline::Evaluate).
+Rigid<double> SegmentValue(const std::array<Rigid<double>, 4>& C, const std::array<double, 3>& b) {
+  Rigid<double> X = C[0];
+  for (int j = 1; j < 4; ++j) X = Compose(X, ExpT<double>(b[static_cast<size_t>(j - 1)] * LogT(Compose(Inverse(C[static_cast<size_t>(j - 1)]), C[static_cast<size_t>(j)]))));
+  return X;
+}
+
+}  // namespace
+
+double SplineCovariance::LocalVarianceFactor(TimeNs t, bool rotation) const {
+  const double global = rotation ? rotation_variance_factor : variance_factor;
+  const std::vector<double>& sq = rotation ? rotation_residual_sq : translation_residual_sq;
+  if (!estimated || sq.empty() || sq.size() != residual_times.size()) return global;
+  const double correction = 3.0 * static_cast<double>(sq.size()) / std::max(1.0, rotation ? rotation_redundancy : translation_redundancy);
+  double sum = global, weight = 1.0;
+  for (size_t i = 0; i < sq.size(); ++i) {
+    const double z = ToSeconds(t - residual_times[i]) / std::max(1e-3, local_bandwidth_s);
+    const double w = std::exp(-0.5 * z * z);
+    sum += w * sq[i] * correction;
+    weight += w;
+  }
+  return sum / weight;
+}
+
+Eigen::Matrix<double, 6, 6> PoseCovariance(const SE3Spline& spline, const SplineCovariance& cov, TimeNs t,
+                                           const Pose& T_target_body) {
+  Eigen::Matrix<double, 6, 6> out = Eigen::Matrix<double, 6, 6>::Zero();
+  const auto& p = spline.parameters();
+  const int m = static_cast<int>(p.control_poses.size());
+  if (!cov.valid || cov.control.rows() != 6 * m) return out;
+  // The control blocks involved and the local basis.
+  int first = 0, count = 1;
+  std::array<double, 3> basis{};
+  if (m >= 4) {
+    const TimeNs tc = std::clamp(t, p.valid_begin, p.valid_end);
+    const SegmentPosition pos = Locate(tc, p.knot_times[1], spline.knot_spacing_ns(), m - 3);
+    first = pos.segment;
+    count = 4;
+    basis = CumulativeBasis(pos.u);
+  }
+  const Rigid<double> body = ToRigid(T_target_body);
+  std::vector<PoseBlock> D(static_cast<size_t>(count));
+  for (int k = 0; k < count; ++k) {
+    const Rigid<double> C = ToRigid(p.control_poses[static_cast<size_t>(first + k)]);
+    D[static_cast<size_t>(k)] = ToBlock({C.q, C.t + C.q * cov.centre});
+  }
+  const auto value = [&](const std::vector<PoseBlock>& blocks) {
+    std::array<Rigid<double>, 4> C;
+    for (int k = 0; k < count; ++k) {
+      const Rigid<double> d = LoadBlock(blocks[static_cast<size_t>(k)].data());
+      C[static_cast<size_t>(k)] = {d.q, d.t - d.q * cov.centre};
+    }
+    const Rigid<double> T = count == 1 ? C[0] : SegmentValue(C, basis);
+    return Compose(T, body);
+  };
+  const Rigid<double> X0 = value(D);
+  const PoseManifold manifold;
+  constexpr double kStep = 1e-6;
+  Eigen::MatrixXd J(6, 6 * count);
+  for (int c = 0; c < 6 * count; ++c) {
+    Rigid<double> X[2];
+    for (int side = 0; side < 2; ++side) {
+      std::vector<PoseBlock> moved = D;
+      double delta[6] = {0, 0, 0, 0, 0, 0};
+      delta[c % 6] = side == 0 ? kStep : -kStep;
+      PoseBlock plus{};
+      manifold.Plus(D[static_cast<size_t>(c / 6)].data(), delta, plus.data());
+      moved[static_cast<size_t>(c / 6)] = plus;
+      X[side] = value(moved);
+    }
+    J.block<3, 1>(0, c) = (X[0].t - X[1].t) / (2 * kStep);
+    const Eigen::Matrix3d dR = (X[0].q * X[1].q.conjugate()).normalized().toRotationMatrix();
+    J.block<3, 1>(3, c) = LogSO3(dR) / (2 * kStep);
+  }
+  (void)X0;
+  out = J * cov.control.block(6 * first, 6 * first, 6 * count, 6 * count) * J.transpose();
+  // Local quality: scale the position and rotation parts by the local / global factors.
+  Eigen::Matrix<double, 6, 1> d;
+  d.head<3>().setConstant(std::sqrt(cov.translation_inflation * cov.LocalVarianceFactor(t, false) / cov.variance_factor));
+  d.tail<3>().setConstant(std::sqrt(cov.rotation_inflation * cov.LocalVarianceFactor(t, true) / cov.rotation_variance_factor));
+  out = d.asDiagonal() * (0.5 * (out + out.transpose())) * d.asDiagonal();
+  // Floor: the local accuracy of one registration. Neighbouring registrations share much of
+  // their error (overlapping aggregates, the reference's local drift), and a slowly varying
+  // error is indistinguishable from drift, so averaging them cannot beat one of them.
+  if (cov.estimated) {
+    const double ft = cov.LocalVarianceFactor(t, false) * std::pow(cov.measurement_sigma_m, 2);
+    const double fr = cov.LocalVarianceFactor(t, true) * std::pow(cov.measurement_sigma_rad, 2);
+    for (int k = 0; k < 6; ++k) out(k, k) += std::max(0.0, (k < 3 ? ft : fr) - out(k, k));
+  }
+  // Outside the measured span the curve is constant; the relative transform is not.
+  const TimeNs beyond = t < p.valid_begin ? p.valid_begin - t : t > p.valid_end ? t - p.valid_end : 0;
+  if (beyond > 0) {
+    const double dt_s = ToSeconds(beyond);
+    out.topLeftCorner<3, 3>().diagonal().array() += std::pow(cov.drift_rate_m_per_s * dt_s, 2);
+    out.bottomRightCorner<3, 3>().diagonal().array() += std::pow(cov.drift_rate_rad_per_s * dt_s, 2);
+  }
+  return out;
 }
 
 }  // namespace vlma

@@ -24,6 +24,10 @@
 #include <string>
 #include <vector>
 
+#include <cmath>
+
+#include <Eigen/Core>
+
 #include "align/relative_filter.h"  // RelativePoseMeasurement
 #include "core/status.h"
 #include "core/types.h"
@@ -105,6 +109,10 @@ struct SplineFitOptions {
   int max_iterations = 100;         ///< Ceres iterations per solve
   double function_tolerance = 1e-10;
   int num_threads = 1;
+  /// Estimate the fit's uncertainty (SplineFitResult::covariance; off by default: not yet
+  /// wired into the pipeline's outputs nor checked for calibration); a few ms for a 60 s
+  /// session.
+  bool compute_covariance = false;
 
   /// OK, or INVALID_ARGUMENT naming the offending field.
   Status Validate() const;
@@ -125,9 +133,69 @@ struct SplineFitSummary {
   std::string message;          ///< Ceres' termination message of the final solve
 };
 
+/// The uncertainty of a fitted spline (FitSE3Spline with compute_covariance): the covariance
+/// of its control poses from the fit's normal equations (measurements and smoothness terms,
+/// robust loss applied, at the solution), with the measurement noise estimated from the data:
+/// the options' sigmas are only relative weights. Two variance components, translation and
+/// rotation (every residual is [translation (3); rotation (3)], sigma-normalised), are
+/// estimated from the measurement residuals r_c,
+///   sigma_c^2 = sum r_c^2 / (3 n - p_c),   p_c = sum over those rows of the hat matrix
+/// diagonal (the parameters the component uses up), iterated with the normal equations
+/// reweighted by 1 / sigma_c^2 (a simplified Foerstner / Helmert variance component
+/// estimation; smoothness rows reweighted alike). With too few measurements to estimate them
+/// (3 n - p_c < 3) the options' sigmas are taken as they are (estimated = false).
+/// The measurements' quality varies along a session (a stretch matched against two passes of
+/// a drifting reference disagrees with itself), so PoseCovariance scales the position and
+/// rotation parts by local factors: the kernel-weighted mean of the measurements' squared
+/// residuals near t (Gaussian kernel, sigma = local_bandwidth_s = 2 knot spacings, the global
+/// factor counted as one measurement), times the redundancy correction 3 n / (3 n - p_c),
+/// times the serial-correlation inflation (1 + rho) / (1 - rho) of that component. Its
+/// diagonal is floored at the local accuracy of one registration (local factor x the
+/// options' sigma^2): neighbouring registrations share much of their error (overlapping
+/// aggregates, the reference's local drift), and an error that varies slowly is
+/// indistinguishable from drift, so averaging them cannot beat one of them.
+/// Outside the measured span the curve is held at its end value while the true relative
+/// transform keeps drifting: PoseCovariance adds (v dt)^2 per axis there, v = the curve's RMS
+/// rate of change over its span (translation at the measurement anchors, and rotation).
+struct SplineCovariance {
+  bool valid = false;
+  /// 6M x 6M, over each control pose's tangent in the fit's centred parameterisation
+  /// (D_k = C_k * translation(centre); Ceres' EigenQuaternion x Euclidean3 tangent).
+  Eigen::MatrixXd control;
+  Eigen::Vector3d centre = Eigen::Vector3d::Zero();  ///< target-world centroid of the anchors, m
+  double variance_factor = 1.0;           ///< sigma_c^2 of the translation component
+  double rotation_variance_factor = 1.0;  ///< ... of the rotation component
+  bool estimated = false;                 ///< the factors came from the residuals
+  double redundancy = 0.0;                ///< 6 n - p_eff over both components
+  double translation_redundancy = 0.0, rotation_redundancy = 0.0;
+  double drift_rate_m_per_s = 0.0;    ///< v of the extrapolation term, translation
+  double drift_rate_rad_per_s = 0.0;  ///< rotation
+  /// Per measurement: its time and mean squared normalised residual per component.
+  std::vector<TimeNs> residual_times;
+  std::vector<double> translation_residual_sq, rotation_residual_sq;
+  double local_bandwidth_s = 4.0;     ///< kernel sigma of the local factors, seconds
+  /// (1 + rho) / (1 - rho) from the lag-1 autocorrelation rho (clamped to [0, 0.9]) of the
+  /// time-ordered residuals, per component: correlated neighbours are not independent.
+  double translation_inflation = 1.0, rotation_inflation = 1.0;
+  /// The options' measurement sigmas (m, rad): with a local factor, one registration's
+  /// accuracy, the floor of PoseCovariance's diagonal.
+  double measurement_sigma_m = 0.2, measurement_sigma_rad = 1.0 * M_PI / 180.0;
+
+  /// The variance factor of one component at target time t (see above).
+  double LocalVarianceFactor(TimeNs t, bool rotation) const;
+};
+
+/// Covariance of the pose T_ref_body(t) = spline(t) * T_target_body (e.g. an aligned lidar
+/// pose, T_target_body = the target's T_world_lidar(t)), 6x6 over [position of the body in
+/// the reference frame (m); rotation (rad, reference-frame axes, left perturbation
+/// R_true = Exp(dtheta) R)]. Zero when the covariance is not valid.
+Eigen::Matrix<double, 6, 6> PoseCovariance(const SE3Spline& spline, const SplineCovariance& covariance, TimeNs t,
+                                           const Pose& T_target_body);
+
 struct SplineFitResult {
   SE3Spline spline;
   SplineFitSummary summary;
+  SplineCovariance covariance;  ///< when options.compute_covariance
   /// Per measurement, deviation of the fitted curve at its time (at its anchor):
   /// degrees and metres.
   std::vector<double> rotation_residual_deg;
