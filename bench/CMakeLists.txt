@@ -19,3 +19,9 @@ target_compile_options(registration_bench PRIVATE -Wno-array-bounds)
 # (used by bench/paper_tables.sh). No PCL.
 add_executable(dump_aggregate dump_aggregate.cpp)
 target_link_libraries(dump_aggregate PRIVATE vlma_align vlma_io vlma_core)
+
+# Scores `vlma changes` outputs against the simulator's truth (bench/change_bench.sh).
+find_package(jsoncpp CONFIG REQUIRED)
+add_executable(change_score change_score.cpp)
+target_include_directories(change_score PRIVATE ${PROJECT_SOURCE_DIR})
+target_link_libraries(change_score PRIVATE vlma_io vlma_core JsonCpp::JsonCpp)
