@@ -181,6 +181,20 @@ void Gather(const Cloud& cloud, const Eigen::Vector3f& lo, const Eigen::Vector3f
   });
 }
 
+/// Normal at scale D of `cloud`'s points (passing `keep(scan)`) within normal_radius of p;
+/// false when there are too few or they are no surface patch. `pts` is scratch.
+template <class Keep>
+bool NormalAt(const Cloud& cloud, const Eigen::Vector3f& p, Keep keep, const M3c2Params& m, std::vector<Eigen::Vector3f>* pts,
+              Eigen::Vector3f* n) {
+  const Eigen::Vector3f rn = Eigen::Vector3f::Constant(m.normal_radius);
+  Gather(cloud, p - rn, p + rn, keep, pts);
+  const float nr2 = m.normal_radius * m.normal_radius;
+  pts->erase(std::remove_if(pts->begin(), pts->end(), [&](const Eigen::Vector3f& q) { return (q - p).squaredNorm() > nr2; }),
+             pts->end());
+  return static_cast<int>(pts->size()) >= m.min_normal_points &&
+         FitNormal(*pts, n, m.min_normal_spread * m.normal_radius, m.max_normal_thickness);
+}
+
 /// Axis-aligned half extents of the cylinder (radius r, half-length L along unit n).
 Eigen::Vector3f CylinderHalfExtent(const Eigen::Vector3f& n, float r, float L) {
   Eigen::Vector3f e;
@@ -232,14 +246,8 @@ CoreResult EvaluateReferenceCore(const Context& ctx, const Eigen::Vector3f& p, s
   const std::uint32_t a = ctx.lo[foot], b = ctx.hi[foot];
   const auto ref_keep = [a, b](std::uint32_t s) { return s >= a && s <= b; };
   const auto tgt_keep = [&ctx, a, b](std::uint32_t s) { return ctx.TargetInWindow(s, a, b); };
-  const Eigen::Vector3f rn = Eigen::Vector3f::Constant(m.normal_radius);
-  Gather(*ctx.ref, p - rn, p + rn, ref_keep, &ref_pts);
-  const float nr2 = m.normal_radius * m.normal_radius;
-  ref_pts.erase(std::remove_if(ref_pts.begin(), ref_pts.end(), [&](const Eigen::Vector3f& q) { return (q - p).squaredNorm() > nr2; }),
-                ref_pts.end());
   Eigen::Vector3f n;
-  if (static_cast<int>(ref_pts.size()) < m.min_normal_points ||
-      !FitNormal(ref_pts, &n, m.min_normal_spread * m.normal_radius, m.max_normal_thickness)) {
+  if (!NormalAt(*ctx.ref, p, ref_keep, m, &ref_pts, &n)) {
     r.outcome = CoreOutcome::kSparse;
     return r;
   }
@@ -293,12 +301,8 @@ CoreResult EvaluateReferenceCore(const Context& ctx, const Eigen::Vector3f& p, s
           DiscBasis(n, &e1, &e2);
           const Eigen::Vector3f q = p + static_cast<float>(d.target.position) * n +
                                     static_cast<float>(d.target.centroid.x()) * e1 + static_cast<float>(d.target.centroid.y()) * e2;
-          Gather(*ctx.tgt, q - rn, q + rn, tgt_keep, &tgt_pts);
-          tgt_pts.erase(std::remove_if(tgt_pts.begin(), tgt_pts.end(), [&](const Eigen::Vector3f& x) { return (x - q).squaredNorm() > nr2; }),
-                        tgt_pts.end());
           Eigen::Vector3f nq;
-          if (static_cast<int>(tgt_pts.size()) < m.min_normal_points ||
-              !FitNormal(tgt_pts, &nq, m.min_normal_spread * m.normal_radius, m.max_normal_thickness)) {
+          if (!NormalAt(*ctx.tgt, q, tgt_keep, m, &tgt_pts, &nq)) {
             r.outcome = CoreOutcome::kUnseen;
             return r;
           }
@@ -358,14 +362,8 @@ CoreResult EvaluateTargetCore(const Context& ctx, const Eigen::Vector3f& q, std:
   for (const auto& x : ref_pts) {
     if ((x - q).squaredNorm() <= check * check) return r;
   }
-  const Eigen::Vector3f rn = Eigen::Vector3f::Constant(m.normal_radius);
-  Gather(*ctx.tgt, q - rn, q + rn, tgt_keep, &tgt_pts);
-  const float nr2 = m.normal_radius * m.normal_radius;
-  tgt_pts.erase(std::remove_if(tgt_pts.begin(), tgt_pts.end(), [&](const Eigen::Vector3f& x) { return (x - q).squaredNorm() > nr2; }),
-                tgt_pts.end());
   Eigen::Vector3f n;
-  if (static_cast<int>(tgt_pts.size()) < m.min_normal_points ||
-      !FitNormal(tgt_pts, &n, m.min_normal_spread * m.normal_radius, m.max_normal_thickness)) {
+  if (!NormalAt(*ctx.tgt, q, tgt_keep, m, &tgt_pts, &n)) {
     r.outcome = CoreOutcome::kSparse;
     return r;
   }
