@@ -222,6 +222,13 @@ struct AlignmentRecord {
   TimeNs created_at = 0;  ///< set by StoreAlignment; ignored on input
 };
 
+/// A keyframe's stored thumbnail (LoadThumbnailNear).
+struct KeyframeThumbnail {
+  std::int64_t keyframe_index = 0;  ///< KeyframeRecord::index
+  TimeNs stamp = 0;                 ///< the keyframe's stamp, session clock
+  std::vector<std::uint8_t> jpeg;   ///< as stored at ingest
+};
+
 struct NearbyKeyframe {
   std::int64_t session_id = 0;
   std::int64_t keyframe_index = 0;
@@ -313,6 +320,10 @@ class Archive {
   Result<Calibration> LoadCalibration(std::int64_t session_id);  ///< NOT_FOUND if it has none
   /// In index order.
   Result<std::vector<KeyframeRecord>> LoadKeyframes(std::int64_t session_id, const KeyframeSelect& select = {});
+  /// The JPEG thumbnail of the session's keyframe nearest in time to `stamp` among those
+  /// that have one (only reference keyframes do). NOT_FOUND when the session has none (e.g.
+  /// a lidar-only session) or does not exist.
+  Result<KeyframeThumbnail> LoadThumbnailNear(std::int64_t session_id, TimeNs stamp);
   /// Stamp of every scan; scan i = element i.
   Result<std::vector<TimeNs>> ScanStamps(std::int64_t session_id);
   /// NOT_FOUND naming the index when out of range; DATA_LOSS for a damaged blob.

@@ -1343,6 +1343,32 @@ TEST(ArchiveIntegrity, DamagedBlobsAndDamagedFile) {
   EXPECT_TRUE(Contains(s, "integrity check")) << s.message();
 }
 
+TEST(ArchiveSessions, ThumbnailNearestInTime) {
+  TempDir dir;
+  auto archive = OpenOrDie(dir.db());
+  ASSERT_NE(archive, nullptr);
+  const std::int64_t asset = *archive->CreateAsset("a");
+  const NewSession s = MakeSession("s", 40, 2);  // reference keyframes (with thumbnails) at poses 0, 10, 20, 30
+  const std::int64_t id = *archive->InsertSession(asset, s);
+  const TimeNs t0 = s.trajectory.stamps[0];
+  // Pose 14 (a query keyframe at 15 has none): the nearest thumbnail is pose 10's.
+  auto near = archive->LoadThumbnailNear(id, t0 + 14 * 100'000'000LL);
+  ASSERT_TRUE(near.ok()) << near.status().ToString();
+  EXPECT_EQ(near->stamp, s.trajectory.stamps[10]);
+  EXPECT_EQ(near->keyframe_index, 2);
+  const auto& expected = s.keyframes[2].thumbnail_jpeg;
+  EXPECT_EQ(near->jpeg, expected);
+  EXPECT_EQ(archive->LoadThumbnailNear(id, t0 + 1'000'000'000'000LL)->stamp, s.trajectory.stamps[30]);
+  // Lidar-only sessions have none; unknown sessions are named.
+  NewSession lidar = MakeSession("lidar-only", 20, 2);
+  for (KeyframeRecord& k : lidar.keyframes) k.thumbnail_jpeg.clear();
+  const std::int64_t lid = *archive->InsertSession(asset, lidar);
+  auto none = archive->LoadThumbnailNear(lid, t0);
+  EXPECT_EQ(none.status().code(), StatusCode::kNotFound);
+  EXPECT_TRUE(Contains(none.status(), "no keyframe thumbnails")) << none.status().message();
+  EXPECT_EQ(archive->LoadThumbnailNear(9999, t0).status().code(), StatusCode::kNotFound);
+}
+
 TEST(ArchiveSize, RealisticScansPerSessionAndFileSize) {
   TempDir dir;
   auto archive = OpenOrDie(dir.db());
