@@ -36,11 +36,14 @@ add_library(vlma_service
   convert.cpp
   files.cpp
   jobs.cpp
+  map_tiles.cpp
   queries.cpp
   service.cpp
+  service_web.cpp
   tar.cpp
   uploads.cpp)
 target_include_directories(vlma_service PUBLIC ${PROJECT_SOURCE_DIR})
+set_source_files_properties(service_web.cpp PROPERTIES COMPILE_DEFINITIONS VLMA_VERSION="${PROJECT_VERSION}")
 target_link_libraries(vlma_service
   PUBLIC vlma_transport vlma_ingest vlma_storage vlma_align vlma_io vlma_core vlma_proto
   PRIVATE OpenSSL::Crypto ZLIB::ZLIB)

@@ -20,17 +20,6 @@ std::string SessionName(std::int64_t id) { return "session " + std::to_string(id
 
 bool IsPlaced(AlignmentState s) { return s == AlignmentState::kRoot || s == AlignmentState::kAligned; }
 
-/// T_asset_session(t) of a session: identity for the root, the stored spline for an
-/// aligned session; nullopt when the session has no place in the asset frame.
-Result<std::optional<SE3Spline>> AssetSpline(Archive& archive, const SessionRecord& s) {
-  if (s.alignment_state == AlignmentState::kRoot) return std::optional<SE3Spline>(SE3Spline());
-  if (s.alignment_state != AlignmentState::kAligned) return std::optional<SE3Spline>();
-  VLMA_ASSIGN_OR_RETURN(const AlignmentRecord a, archive.LoadAlignment(s.id));
-  Result<SE3Spline> spline = SE3Spline::FromParameters(a.T_asset_session);
-  if (!spline.ok()) return DataLoss(SessionName(s.id) + ": stored T_asset_session: " + spline.status().message());
-  return std::optional<SE3Spline>(std::move(spline).value());
-}
-
 Status NotPlaced(const SessionRecord& s, const std::string& frame) {
   return FailedPrecondition(SessionName(s.id) + " is " + AlignmentStateName(s.alignment_state) +
                             ": it has no place in the asset frame, which frame '" + frame + "' needs (align it first)");
@@ -191,6 +180,15 @@ void AddSamples(const Trajectory& t, google::protobuf::RepeatedPtrField<v1::Stam
 
 std::int64_t AlignmentJobId(const AlignmentRecord& record) { return record.job_id; }
 
+Result<std::optional<SE3Spline>> AssetSpline(Archive& archive, const SessionRecord& s) {
+  if (s.alignment_state == AlignmentState::kRoot) return std::optional<SE3Spline>(SE3Spline());
+  if (s.alignment_state != AlignmentState::kAligned) return std::optional<SE3Spline>();
+  VLMA_ASSIGN_OR_RETURN(const AlignmentRecord a, archive.LoadAlignment(s.id));
+  Result<SE3Spline> spline = SE3Spline::FromParameters(a.T_asset_session);
+  if (!spline.ok()) return DataLoss(SessionName(s.id) + ": stored T_asset_session: " + spline.status().message());
+  return std::optional<SE3Spline>(std::move(spline).value());
+}
+
 Result<std::vector<SessionRecord>> SessionsByCaptureTime(Archive& archive, std::int64_t asset_id) {
   VLMA_ASSIGN_OR_RETURN(std::vector<SessionRecord> sessions, archive.ListSessions(asset_id));
   std::stable_sort(sessions.begin(), sessions.end(), [](const SessionRecord& a, const SessionRecord& b) {
@@ -283,6 +281,31 @@ Result<v1::ExportTrajectoryResponse> ExportTrajectory(Archive& archive, const v1
   return out;
 }
 
+Result<PointCloud> PlacedScans(Archive& archive, const SessionRecord& session,
+                               const std::function<Pose(TimeNs, const Pose&)>& T_frame_lidar, double voxel_m,
+                               const CropOptions* crop, const std::function<bool()>& cancelled) {
+  VLMA_ASSIGN_OR_RETURN(const Trajectory t, archive.LoadTrajectory(session.id));
+  VLMA_ASSIGN_OR_RETURN(const std::vector<TimeNs> stamps, archive.ScanStamps(session.id));
+  PointCloud map;
+  constexpr size_t kReduceAbove = 4u << 20;  // points; downsample in between to bound memory
+  for (size_t i = 0; i < stamps.size(); ++i) {
+    if (cancelled && cancelled()) return Cancelled("cancelled while reading the scans of " + SessionName(session.id));
+    const TimeNs stamp = std::clamp(stamps[i], t.begin_time(), t.end_time());
+    VLMA_ASSIGN_OR_RETURN(const Pose T_world_lidar, t.At(stamp));
+    const Eigen::Isometry3f T = T_frame_lidar(stamp, T_world_lidar).cast<float>();
+    VLMA_ASSIGN_OR_RETURN(PointCloud scan, archive.LoadScan(session.id, static_cast<std::int64_t>(i)));
+    scan.intensity.clear();
+    if (crop != nullptr) {
+      VLMA_ASSIGN_OR_RETURN(scan, CropCloud(scan, *crop));
+    }
+    for (const Eigen::Vector3f& p : scan.points) map.points.push_back(T * p);
+    if (map.points.size() > kReduceAbove) {
+      VLMA_ASSIGN_OR_RETURN(map, VoxelDownsample(map, voxel_m));
+    }
+  }
+  return VoxelDownsample(map, voxel_m);
+}
+
 Result<PlyMap> BuildMapPly(Archive& archive, const v1::ExportMapRequest& request, double default_voxel_m,
                            const std::function<bool()>& cancelled) {
   if (request.session_id() <= 0) return InvalidArgument("session_id is required (> 0)");
@@ -292,22 +315,9 @@ Result<PlyMap> BuildMapPly(Archive& archive, const v1::ExportMapRequest& request
   }
   VLMA_ASSIGN_OR_RETURN(const SessionRecord session, archive.GetSession(request.session_id()));
   VLMA_ASSIGN_OR_RETURN(const Frame frame, Frame::Resolve(archive, session, request.frame()));
-  VLMA_ASSIGN_OR_RETURN(const Trajectory t, archive.LoadTrajectory(session.id));
-  VLMA_ASSIGN_OR_RETURN(const std::vector<TimeNs> stamps, archive.ScanStamps(session.id));
-  PointCloud map;
-  constexpr size_t kReduceAbove = 4u << 20;  // points; downsample in between to bound memory
-  for (size_t i = 0; i < stamps.size(); ++i) {
-    if (cancelled && cancelled()) return Cancelled("map export cancelled");
-    const TimeNs stamp = std::clamp(stamps[i], t.begin_time(), t.end_time());
-    VLMA_ASSIGN_OR_RETURN(const Pose T_world_lidar, t.At(stamp));
-    const Eigen::Isometry3f T = frame.Apply(stamp, T_world_lidar).cast<float>();
-    VLMA_ASSIGN_OR_RETURN(const PointCloud scan, archive.LoadScan(session.id, static_cast<std::int64_t>(i)));
-    for (const Eigen::Vector3f& p : scan.points) map.points.push_back(T * p);
-    if (map.points.size() > kReduceAbove) {
-      VLMA_ASSIGN_OR_RETURN(map, VoxelDownsample(map, voxel));
-    }
-  }
-  VLMA_ASSIGN_OR_RETURN(map, VoxelDownsample(map, voxel));
+  VLMA_ASSIGN_OR_RETURN(const PointCloud map,
+                        PlacedScans(archive, session, [&frame](TimeNs t, const Pose& T) { return frame.Apply(t, T); }, voxel,
+                                    nullptr, cancelled));
   PlyMap out;
   out.frame = frame.name;
   out.points = map.size();

@@ -18,8 +18,11 @@
 
 #include <cstdint>
 #include <functional>
+#include <optional>
 #include <string>
 
+#include "align/spline.h"
+#include "align/voxel.h"
 #include "core/status.h"
 #include "storage/archive.h"
 #include "vlma/v1/vlma.pb.h"
@@ -31,6 +34,14 @@ namespace vlma::server {
 Result<v1::Alignment> BuildAlignment(Archive& archive, std::int64_t session_id);
 
 Result<v1::ExportTrajectoryResponse> ExportTrajectory(Archive& archive, const v1::ExportTrajectoryRequest& request);
+
+/// Every scan of `session` placed with T_frame_lidar(stamp, T_world_lidar) (stamps clamped
+/// into the trajectory's span), cropped in the lidar frame by `crop` when given (align/voxel.h),
+/// voxel-downsampled to voxel_m (also on the way, to bound memory). `cancelled` is polled
+/// between scans (CANCELLED when true).
+Result<PointCloud> PlacedScans(Archive& archive, const SessionRecord& session,
+                               const std::function<Pose(TimeNs, const Pose&)>& T_frame_lidar, double voxel_m,
+                               const CropOptions* crop, const std::function<bool()>& cancelled);
 
 /// A binary little-endian PLY (x y z float32) of every scan of the session placed with
 /// T_frame_lidar at its stamp, voxel-downsampled (align/voxel.h) to voxel_m (<= 0: the
@@ -59,6 +70,10 @@ Result<v1::FindObservationsResponse> FindObservations(Archive& archive, const v1
 
 /// Sessions of an asset ordered as the API lists them: capture time, then id.
 Result<std::vector<SessionRecord>> SessionsByCaptureTime(Archive& archive, std::int64_t asset_id);
+
+/// T_asset_session(t) of a session: identity for the root, the stored spline for an
+/// aligned session; nullopt when the session has no place in the asset frame.
+Result<std::optional<SE3Spline>> AssetSpline(Archive& archive, const SessionRecord& session);
 
 /// The job id stored with an alignment (quality.figures["job_id"]), 0 if none.
 std::int64_t AlignmentJobId(const AlignmentRecord& record);

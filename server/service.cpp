@@ -101,6 +101,7 @@ Status ServerOptions::Validate() const {
   ingest_with_pipeline.pipeline = pipeline;
   VLMA_RETURN_IF_ERROR(ingest_with_pipeline.Validate().WithContext("ServerOptions.ingest"));
   VLMA_RETURN_IF_ERROR(tar.Validate().WithContext("ServerOptions.tar"));
+  VLMA_RETURN_IF_ERROR(map.Validate().WithContext("ServerOptions.map"));
   return archive.Validate().WithContext("ServerOptions.archive");
 }
 
@@ -114,6 +115,7 @@ Result<std::unique_ptr<AlignmentServiceImpl>> AlignmentServiceImpl::Create(const
   fs::create_directories(options.data_dir, ec);
   if (ec) return Internal("cannot create the data directory " + options.data_dir.string() + ": " + ec.message());
   VLMA_ASSIGN_OR_RETURN(s->archive_, Archive::Open(options.data_dir / "archive.db", options.archive));
+  s->map_ = std::make_unique<MapTiles>(*s->archive_, options.map);
 
   UploadOptions u;
   u.data_dir = options.data_dir;

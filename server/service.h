@@ -28,6 +28,7 @@
 #include "align/pipeline.h"
 #include "core/status.h"
 #include "server/jobs.h"
+#include "server/map_tiles.h"
 #include "server/metrics.h"
 #include "server/uploads.h"
 #include "storage/archive.h"
@@ -53,6 +54,7 @@ struct ServerOptions {
   SessionLoadOptions load;         ///< checks of uploaded sessions
   TarReadOptions tar;              ///< upload tar limits (policy: the session layout)
   ArchiveOptions archive;
+  MapTileOptions map;             ///< GetAssetMap / GetMapTile (server/map_tiles.h)
   std::chrono::milliseconds progress_interval{250};  ///< job progress writes / events
   std::chrono::milliseconds watch_poll{250};          ///< WatchJob/stream cancellation checks
 
@@ -97,6 +99,11 @@ class AlignmentServiceImpl final : public v1::AlignmentService::Service {
   grpc::Status GetAssetHistory(grpc::ServerContext*, const v1::GetAssetHistoryRequest*, v1::AssetHistory*) override;
   grpc::Status FindObservations(grpc::ServerContext*, const v1::FindObservationsRequest*,
                                 v1::FindObservationsResponse*) override;
+  // The asset map, thumbnails, server info (service_web.cpp).
+  grpc::Status GetAssetMap(grpc::ServerContext*, const v1::GetAssetMapRequest*, v1::AssetMap*) override;
+  grpc::Status GetMapTile(grpc::ServerContext*, const v1::GetMapTileRequest*, v1::MapTile*) override;
+  grpc::Status GetThumbnail(grpc::ServerContext*, const v1::GetThumbnailRequest*, v1::Thumbnail*) override;
+  grpc::Status GetServerInfo(grpc::ServerContext*, const v1::GetServerInfoRequest*, v1::ServerInfo*) override;
 
   struct Gauges;  ///< shared with the metrics callbacks (service.cpp)
 
@@ -111,6 +118,7 @@ class AlignmentServiceImpl final : public v1::AlignmentService::Service {
   std::unique_ptr<UploadManager> uploads_;
   std::unique_ptr<JobRunner> jobs_;
   std::shared_ptr<Gauges> gauges_;
+  std::unique_ptr<MapTiles> map_;
   std::mutex delete_mu_;  ///< DeleteSession checks + delete
 };
 

@@ -7,3 +7,6 @@ vlma_add_test(NAME transport_test
 vlma_add_test(NAME service_test
   SOURCES service_test.cpp
   LIBS vlma_service vlma_sim vlma_transport vlma_align vlma_io vlma_core PkgConfig::CPPHTTPLIB)
+vlma_add_test(NAME map_tiles_test
+  SOURCES map_tiles_test.cpp
+  LIBS vlma_service vlma_storage vlma_align vlma_io vlma_core)
