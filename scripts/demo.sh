@@ -37,7 +37,8 @@ VLMA="$BIN/vlma"
 
 echo
 echo "== uploading the visits to asset 'bridge'"
-"$VLMA" create-asset bridge
+"$VLMA" create-asset bridge --display-name "Creek bridge (simulated)" \
+  --description "Three inspection visits of a simulated bridge, each overlapping the previous one"
 IDS=()
 for k in 0 1 2; do
   json=$("$VLMA" --json upload "$OUT/sim/session_$k" --asset bridge --name "visit-$k")
@@ -86,3 +87,13 @@ echo "REST history: $OUT/history.json ($(wc -c < "$OUT/history.json") bytes)"
 "$VLMA" plot --out "$OUT/asset.png" --title "asset 'bridge': 3 visits in the asset frame" \
   "visit-0 (root)=$OUT/visit-0.asset.tum" "visit-1=$OUT/visit-1.asset.tum" "visit-2=$OUT/visit-2.asset.tum"
 echo "archive: $(du -sh "$OUT/data" | cut -f1) in $OUT/data"
+
+echo
+echo "== the archive in a browser: http://$HTTP/ (the asset: http://$HTTP/#/assets/bridge)"
+if /usr/bin/python3 scripts/page_screenshot.py "http://$HTTP/#/assets/bridge" "$OUT/asset-page.png"; then
+  echo "screenshot of the asset page: $OUT/asset-page.png"
+else
+  echo "(no screenshot of the asset page: see the message above)"
+fi
+echo "The server stops with this script; to browse the demo archive again:"
+echo "  $BIN/vlma-server --data-dir $OUT/data --http 127.0.0.1:8080   # then open http://127.0.0.1:8080/"

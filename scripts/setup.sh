@@ -11,6 +11,7 @@ PACKAGES=(
   libgrpc++-dev libgrpc-dev libprotobuf-dev protobuf-compiler protobuf-compiler-grpc
   golang-github-gogo-googleapis-dev  # only for google/api/{annotations,http}.proto
   libcpp-httplib-dev                 # REST/HTTP server of vlma-server (server/)
+  chromium chromium-driver python3-selenium  # browser tests of the web page, demo screenshot
   zlib1g-dev curl python3
 )
 

@@ -1,17 +1,31 @@
 # vlma_transport: the gRPC server set-up, the generic REST gateway over the HTTP server
-# (cpp-httplib), /healthz, /metrics and the metrics registry. The service logic (engine,
-# storage) lives in other targets and is handed in as a grpc::Service.
+# (cpp-httplib), /healthz, /metrics, the metrics registry and the embedded web page. The
+# service logic (engine, storage) lives in other targets and is handed in as a grpc::Service.
 find_package(gRPC CONFIG REQUIRED)
 find_package(PkgConfig REQUIRED)
 # Debian's cpp-httplib is a compiled library: its Cflags (OpenSSL/zlib/brotli defines)
 # change class layouts, so always take them from pkg-config. GLOBAL: tests use it too.
 pkg_check_modules(CPPHTTPLIB REQUIRED IMPORTED_TARGET GLOBAL cpp-httplib)
 
+# The web page (web/) is compiled in: web_embed.cmake turns its files into a byte table.
+file(GLOB_RECURSE VLMA_WEB_FILES CONFIGURE_DEPENDS RELATIVE ${PROJECT_SOURCE_DIR}/web ${PROJECT_SOURCE_DIR}/web/*)
+list(SORT VLMA_WEB_FILES)
+list(TRANSFORM VLMA_WEB_FILES PREPEND ${PROJECT_SOURCE_DIR}/web/ OUTPUT_VARIABLE VLMA_WEB_PATHS)
+set(VLMA_WEB_CPP ${CMAKE_CURRENT_BINARY_DIR}/web_assets_data.cpp)
+add_custom_command(OUTPUT ${VLMA_WEB_CPP}
+  COMMAND ${CMAKE_COMMAND} -DWEB_DIR=${PROJECT_SOURCE_DIR}/web -DOUT=${VLMA_WEB_CPP}
+          "-DFILES=${VLMA_WEB_FILES}" -P ${CMAKE_CURRENT_SOURCE_DIR}/web_embed.cmake
+  DEPENDS ${VLMA_WEB_PATHS} ${CMAKE_CURRENT_SOURCE_DIR}/web_embed.cmake
+  COMMENT "Embedding the web page (${PROJECT_SOURCE_DIR}/web)"
+  VERBATIM)
+
 add_library(vlma_transport
   metrics.cpp
   status_map.cpp
   rest_gateway.cpp
-  transport.cpp)
+  transport.cpp
+  web_assets.cpp
+  ${VLMA_WEB_CPP})
 target_include_directories(vlma_transport PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(vlma_transport
   PUBLIC vlma_core vlma_proto gRPC::grpc++

@@ -22,6 +22,7 @@
 #include <thread>
 
 #include "server/status_map.h"
+#include "server/web_assets.h"
 
 namespace vlma::server {
 
@@ -415,6 +416,7 @@ Status Transport::StartHttp() {
   const auto rest = [this](const httplib::Request& req, httplib::Response& res) {
     ServeRest(*gateway_, options_.stream_poll, req, &res);
   };
+  AddWebRoutes(&svr);  // "/" and "/web/...": the page, before the REST catch-all
   svr.Get(".*", rest);
   svr.Post(".*", rest);
   svr.Put(".*", rest);

@@ -3,7 +3,9 @@ vlma_add_test(NAME transport_test
     metrics_test.cpp
     rest_gateway_test.cpp
     transport_test.cpp
+    web_assets_test.cpp
   LIBS vlma_transport PkgConfig::CPPHTTPLIB)
+target_compile_definitions(transport_test PRIVATE VLMA_WEB_DIR="${PROJECT_SOURCE_DIR}/web")
 vlma_add_test(NAME service_test
   SOURCES service_test.cpp
   LIBS vlma_service vlma_sim vlma_transport vlma_align vlma_io vlma_core PkgConfig::CPPHTTPLIB)

@@ -1,0 +1,559 @@
+#!/usr/bin/env python3
+"""The web page of vlma-server in a real browser: Debian's chromium driven by chromedriver
+through python3-selenium, against a real vlma-server with a small archive made here.
+
+  browser_test.py BIN_DIR OUT_DIR
+
+One server and one archive are shared by the cases, in order:
+  empty       the page on an empty archive
+  assets      the assets table against the REST answers (counts, first/last dates, states)
+  asset       the asset page: map points and every placed session's trajectory drawn, the
+              timeline and session list against REST (states, dates)
+  session     a session's page against REST (metadata, stages, matches)
+  place       a click on the map: observations with loaded thumbnails, equal to REST's
+  compare     two observations compared: both images, the relative pose, the overlay map
+  upload_job  a session folder uploaded from the page (its tar, SHA-256 and CRCs made there), aligned from the page, its job followed on
+              the jobs page (watch stream) to completion; REST agrees
+  many        an asset of 50 (lidar-only) sessions: timeline, list, no errors
+  keyboard    the map reached with Tab, a place asked with Enter
+  phone       390 px wide: no page-wide horizontal scrolling on the asset, session, jobs pages
+  contrast    text/background contrast >= 4.5:1 (3:1 for large text) on every page seen
+Every case fails on any JavaScript console error or failed request the page logs.
+Screenshots go to OUT_DIR (build/web-screenshots/). Exit 0 pass, 1 fail, 77 skip.
+"""
+
+import concurrent.futures
+import hashlib
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.error
+import urllib.request
+
+BIN = os.path.abspath(sys.argv[1] if len(sys.argv) > 1 else "build/bin")
+OUT = os.path.abspath(sys.argv[2] if len(sys.argv) > 2 else "build/web-screenshots")
+CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
+TOKEN = os.environ.get("VLMA_TEST_TOKEN", "")
+
+
+class Failure(Exception):
+    pass
+
+
+def check(cond, what):
+    if not cond:
+        raise Failure(what)
+
+
+def log(msg):
+    print(f"[web] {msg}", flush=True)
+
+
+# ------------------------------------------------------------------ fixtures
+
+def simulated(name, *args):
+    """vlma-sim output, made once per build tree (deterministic) under BIN/../test-data, in a
+    folder named by `name` and the options."""
+    root = os.path.join(os.path.dirname(BIN), "test-data")
+    name += "-" + hashlib.sha1(" ".join(args).encode()).hexdigest()[:8]
+    path = os.path.join(root, name)
+    if not os.path.isdir(path):
+        os.makedirs(root, exist_ok=True)
+        tmp = tempfile.mkdtemp(prefix=name + ".", dir=root)
+        r = subprocess.run([f"{BIN}/vlma-sim", "--out", tmp, *args], capture_output=True, text=True)
+        check(r.returncode == 0, f"vlma-sim {' '.join(args)}: {r.stderr[-2000:]}")
+        try:
+            os.rename(tmp, path)
+        except OSError:  # made meanwhile by another run
+            shutil.rmtree(tmp, ignore_errors=True)
+    return path
+
+
+class Server:
+    """vlma-server on ephemeral loopback ports with its own data directory."""
+
+    def __init__(self, data_dir):
+        self.proc = subprocess.Popen([f"{BIN}/vlma-server", "--data-dir", data_dir, "--grpc", "127.0.0.1:0",
+                                      "--http", "127.0.0.1:0"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        line = self.proc.stdout.readline()
+        m = re.search(r"grpc=(\S+) http=(\S+)", line)
+        check(m is not None, f"vlma-server did not start: {line}{self.proc.stdout.read() if self.proc.poll() is not None else ''}")
+        self.grpc, self.http = m.group(1), m.group(2)
+        self.url = f"http://{self.http}"
+
+    def rest(self, path, body=None, method=None):
+        req = urllib.request.Request(self.url + path, method=method or ("POST" if body is not None else "GET"),
+                                     data=None if body is None else json.dumps(body).encode())
+        req.add_header("Content-Type", "application/json")
+        if TOKEN:
+            req.add_header("Authorization", f"Bearer {TOKEN}")
+        try:
+            with urllib.request.urlopen(req, timeout=300) as r:
+                return json.loads(r.read() or b"{}")
+        except urllib.error.HTTPError as e:
+            raise Failure(f"REST {path}: HTTP {e.code} {e.read()[:500]}")
+
+    def cli(self, *args):
+        env = dict(os.environ, VLMA_TOKEN=TOKEN) if TOKEN else None
+        r = subprocess.run([f"{BIN}/vlma", "--server", self.grpc, *args], capture_output=True, text=True, timeout=900, env=env)
+        check(r.returncode == 0, f"vlma {' '.join(args)}: exit {r.returncode}\n{r.stdout[-2000:]}\n{r.stderr[-2000:]}")
+        return r.stdout
+
+    def upload(self, session_dir, asset, name):
+        out = self.cli("--json", "upload", session_dir, "--asset", asset, "--name", name)
+        return int(re.search(r'"sessionId":\s*"?(\d+)', out).group(1))
+
+    def stop(self):
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+
+
+def many_sessions(template, count, work):
+    """`count` copies of a lidar-only session, a month apart (capture_date in metadata.yaml)."""
+    dirs = []
+    for k in range(count):
+        d = os.path.join(work, f"many_{k:02d}")
+        shutil.copytree(template, d)
+        meta = os.path.join(d, "metadata.yaml")
+        text = open(meta).read()
+        year, month = 2021 + k // 12, k % 12 + 1
+        text = re.sub(r"capture_date:.*", f"capture_date: {year}-{month:02d}-15", text)
+        open(meta, "w").write(text)
+        dirs.append(d)
+    return dirs
+
+
+# ------------------------------------------------------------------ the browser
+
+class Browser:
+    def __init__(self, base_url, profile):
+        from selenium import webdriver
+        from selenium.webdriver.chrome.service import Service
+        options = webdriver.ChromeOptions()
+        options.binary_location = CHROMIUM
+        for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                  "--disable-dev-shm-usage", f"--user-data-dir={profile}"):
+            options.add_argument(a)
+        options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+        self.d = webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
+        self.base = base_url
+        self.shots = []
+        self.viewport(1280, 800)
+        if TOKEN:  # the tab's token, as the sign-in dialog stores it
+            self.d.get(self.base + "/web/icon.svg")
+            self.d.execute_script("sessionStorage.setItem('vlma.token', arguments[0])", TOKEN)
+
+    def viewport(self, width, height, mobile=False):
+        self.d.execute_cdp_cmd("Emulation.setDeviceMetricsOverride",
+                               {"width": width, "height": height, "deviceScaleFactor": 2 if mobile else 1, "mobile": mobile})
+
+    def js(self, script, *args):
+        return self.d.execute_script(script, *args)
+
+    def open(self, fragment):
+        """Goes to a view (a fragment change re-renders in place; the same address reloads)."""
+        url = f"{self.base}/#{fragment}"
+        self.js("const m = document.getElementById('main'); if (m) m.removeAttribute('data-ready')")
+        if self.d.current_url == url:
+            self.d.refresh()
+        else:
+            self.d.get(url)
+        return self.wait_ready()
+
+    def wait(self, what, fn, timeout=120):
+        deadline = time.time() + timeout
+        while time.time() < deadline:
+            v = fn()
+            if v:
+                return v
+            time.sleep(0.2)
+        raise Failure(f"timed out waiting for {what}")
+
+    def wait_ready(self, view=None):
+        def ready():
+            st = self.js("const m = document.getElementById('main'); return m ? [m.dataset.ready, m.dataset.view, m.innerText.slice(0, 300)] : null")
+            return st if st and st[0] in ("true", "error") and (view is None or st[1] == view) else None
+        st = self.wait(f"the {view or 'page'} to be ready", ready)
+        check(st[0] == "true", f"the page shows an error: {st[2]}")
+        self.check_console()
+        return st
+
+    def wait_map(self, canvas_id="map", trajectories=None):
+        def drawn():
+            d = self.js("const c = document.getElementById(arguments[0]); return c ? Object.assign({}, c.dataset) : null", canvas_id)
+            if not d or d.get("ready") != "true" or int(d.get("pointsDrawn", "0")) <= 0:
+                return None
+            if trajectories is not None and int(d.get("trajectoriesDrawn", "-1")) != trajectories:
+                return None
+            return d
+        return self.wait(f"map #{canvas_id} drawn (points and {trajectories} trajectories)", drawn)
+
+    def check_console(self):
+        """Fails on any console error (script errors, failed requests)."""
+        errors = [e for e in self.d.get_log("browser") if e["level"] in ("SEVERE", "ERROR")]
+        check(not errors, "JavaScript console errors:\n" + "\n".join(e["message"][:400] for e in errors))
+
+    def shot(self, name, full=False):
+        path = os.path.join(OUT, name + ".png")
+        if full:
+            height = self.js("return Math.min(4000, document.documentElement.scrollHeight)")
+            width = self.js("return window.innerWidth")
+            self.viewport(width, height)
+            time.sleep(0.8)
+            self.d.save_screenshot(path)
+            self.viewport(width, 800)
+        else:
+            self.d.save_screenshot(path)
+        self.shots.append(path)
+        log(f"screenshot {path}")
+
+    def click(self, css):
+        from selenium.webdriver.common.by import By
+        el = self.d.find_element(By.CSS_SELECTOR, css)
+        self.js("arguments[0].scrollIntoView({block: 'center'})", el)
+        el.click()
+        return el
+
+    def click_map(self, canvas_id, x, y):
+        """Clicks the asset-frame point (x, y) on a map canvas (its data-view: cx, cy, px/m)."""
+        from selenium.webdriver.common.action_chains import ActionChains
+        from selenium.webdriver.common.by import By
+        canvas = self.d.find_element(By.ID, canvas_id)
+        self.js("arguments[0].scrollIntoView({block: 'center'})", canvas)
+        cx, cy, scale = map(float, canvas.get_attribute("data-view").split(","))
+        dx, dy = (x - cx) * scale, -(y - cy) * scale
+        w, h = canvas.size["width"], canvas.size["height"]
+        check(abs(dx) < w / 2 - 2 and abs(dy) < h / 2 - 2, f"({x:.1f}, {y:.1f}) is outside the map view")
+        ActionChains(self.d).move_to_element_with_offset(canvas, int(dx), int(dy)).click().perform()
+
+    def quit(self):
+        self.d.quit()
+
+
+# JS: text elements whose contrast with their background is below WCAG AA.
+CONTRAST_JS = r"""
+const lum = (c) => { const v = c.map((x) => { x /= 255; return x <= 0.03928 ? x / 12.92 : ((x + 0.055) / 1.055) ** 2.4; });
+  return 0.2126 * v[0] + 0.7152 * v[1] + 0.0722 * v[2]; };
+const rgba = (s) => { const m = s.match(/[\d.]+/g) || []; return m.map(Number).concat([1]).slice(0, 4); };
+const background = (el) => { for (let e = el; e; e = e.parentElement) { const c = rgba(getComputedStyle(e).backgroundColor);
+  if (c[3] > 0.5) return c; } return [255, 255, 255, 1]; };
+const bad = [];
+const walker = document.createTreeWalker(document.body, NodeFilter.SHOW_TEXT);
+for (let n = walker.nextNode(); n; n = walker.nextNode()) {
+  const el = n.parentElement;
+  if (!n.textContent.trim() || !el || !el.offsetParent && getComputedStyle(el).position !== 'fixed') continue;
+  const st = getComputedStyle(el);
+  if (st.visibility === 'hidden' || Number(st.opacity) < 0.6 || el.closest('[aria-hidden="true"],[disabled],.disabled,option')) continue;
+  const fg = rgba(st.color), bg = background(el);
+  const [l1, l2] = [lum(fg), lum(bg)].sort((a, b) => b - a);
+  const ratio = (l1 + 0.05) / (l2 + 0.05);
+  const size = parseFloat(st.fontSize), bold = Number(st.fontWeight) >= 700;
+  const need = size >= 24 || (bold && size >= 18.66) ? 3 : 4.5;
+  if (ratio < need) bad.push(`${ratio.toFixed(2)} < ${need}: "${n.textContent.trim().slice(0, 40)}" (${st.color} on rgb(${bg.slice(0, 3)}))`);
+}
+return bad.slice(0, 20);
+"""
+
+
+# ------------------------------------------------------------------ the cases
+
+def text(b, css):
+    return b.js("const e = document.querySelector(arguments[0]); return e ? e.textContent.trim() : null", css)
+
+
+def states_of(sessions):
+    names = {"SESSION_STATE_ROOT": "root", "SESSION_STATE_ALIGNED": "aligned", "SESSION_STATE_PENDING": "pending",
+             "SESSION_STATE_NO_OVERLAP": "no_overlap", "SESSION_STATE_FAILED": "failed"}
+    counts = {}
+    for s in sessions:
+        counts[names[s["state"]]] = counts.get(names[s["state"]], 0) + 1
+    return counts
+
+
+def list_sessions(srv, asset):
+    return srv.rest(f"/v1/assets/{asset}/sessions?pageSize=1000")["sessions"]
+
+
+def case_assets(b, srv):
+    b.open("/")
+    for a in srv.rest("/v1/assets")["assets"]:
+        sessions = list_sessions(srv, a["name"])
+        row = f'tr[data-asset="{a["name"]}"]'
+        check(text(b, f"{row} [data-field=sessions]") == str(len(sessions)), f"{a['name']}: session count")
+        dates = sorted(s["captureTime"][:10] for s in sessions)
+        check(text(b, f"{row} [data-field=first]") == dates[0], f"{a['name']}: first inspection")
+        check(text(b, f"{row} [data-field=last]") == dates[-1], f"{a['name']}: last inspection")
+        shown = b.js("return Object.fromEntries([...document.querySelectorAll(arguments[0] + ' [data-field=states] [data-state]')]"
+                     ".map((e) => [e.dataset.state, Number(e.dataset.count)]))", row)
+        check(shown == states_of(sessions), f"{a['name']}: state counts {shown} vs REST {states_of(sessions)}")
+    b.shot("02-assets")
+
+
+def check_asset_page(b, srv, asset, shot):
+    sessions = list_sessions(srv, asset)
+    placed = [s for s in sessions if s["state"] in ("SESSION_STATE_ROOT", "SESSION_STATE_ALIGNED")]
+    b.open(f"/assets/{asset}")
+    d = b.wait_map("map", trajectories=len(placed))
+    marks = b.js("return [...document.querySelectorAll('#timeline .tl-mark')].map((e) => [e.dataset.session, e.dataset.state, e.dataset.date])")
+    rest = {s["sessionId"]: s for s in sessions}
+    check(len(marks) == len(sessions), f"{asset}: {len(marks)} timeline marks for {len(sessions)} sessions")
+    for sid, state, date in marks:
+        s = rest[sid]
+        check(state == states_of([s]).popitem()[0], f"session {sid}: timeline state {state} vs {s['state']}")
+        check(date == s["captureTime"][:10], f"session {sid}: timeline date {date} vs {s['captureTime']}")
+    rows = b.js("return [...document.querySelectorAll('#session-list li')].map((e) => [e.dataset.session, e.querySelector('[data-field=date]').textContent])")
+    check([r[0] for r in rows] == [s["sessionId"] for s in sessions], "the session list follows ListSessions' order")
+    check(all(date == rest[sid]["captureTime"][:10] for sid, date in rows), "session list dates")
+    check(text(b, "#asset-facts [data-field=sessions]").startswith(str(len(sessions))), "asset header session count")
+    # The trajectories really are on the canvas: pixels in each placed session's colour.
+    colours = b.js("return [...document.querySelectorAll('#session-list li')].filter((li) => li.querySelector('input:checked'))"
+                   ".map((li) => getComputedStyle(li.querySelector('.swatch')).backgroundColor)")
+    counts = b.js("""const c = document.getElementById('map'), g = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+      return arguments[0].map((s) => { const [r, gg, bb] = s.match(/\\d+/g).map(Number); let n = 0;
+        for (let i = 0; i < g.length; i += 4) if (Math.abs(g[i] - r) + Math.abs(g[i + 1] - gg) + Math.abs(g[i + 2] - bb) < 12) n++;
+        return n; });""", colours)
+    check(len(counts) == len(placed) and all(n > 20 for n in counts), f"trajectory pixels per placed session: {counts}")
+    log(f"{asset}: {d['pointsDrawn']} points at level {d['level']} drawn in {d.get('drawMs')} ms, {d['trajectoriesDrawn']} trajectories, "
+        f"{len(marks)} timeline marks; trajectory pixels {counts}")
+    b.shot(shot)
+    return sessions
+
+
+def case_session(b, srv, sid):
+    b.click(f'#session-list li[data-session="{sid}"] a.session-link')
+    b.wait_ready("session")
+    s = srv.rest(f"/v1/sessions/{sid}")
+    a = srv.rest(f"/v1/sessions/{sid}/alignment")
+    check(text(b, "[data-field=poses]") == f"{s['poseCount']:,}", "poses")
+    check(text(b, "[data-field=scans]") == f"{s['scanCount']:,}", "scans")
+    check(text(b, "[data-field=images]") == f"{s['imageCount']:,}", "images")
+    check(text(b, "#alignment-report [data-field=accepted]") == f"{a['quality']['acceptedMatches']:,}", "accepted matches")
+    stages = b.js("return [...document.querySelectorAll('#stages tr[data-stage]')].map((e) => e.dataset.stage)")
+    check(stages == [st["name"] for st in a["stages"]], f"stages {stages} vs {[st['name'] for st in a['stages']]}")
+    verdicts = b.js("return [...document.querySelectorAll('#verdicts [data-verdict]')].reduce((n, e) => n + Number(e.dataset.count), 0)")
+    check(verdicts == len(a["matches"]), f"verdict counts add up to {verdicts}, REST has {len(a['matches'])} matches")
+    b.shot("04-session", full=True)
+
+
+def case_place(b, srv, asset, sid):
+    traj = srv.rest(f"/v1/sessions/{sid}/trajectory?frame=asset")["samples"]
+    p = traj[len(traj) // 2]["pose"]
+    b.open(f"/assets/{asset}")
+    b.wait_map("map")
+    b.click_map("map", p["x"], p["y"])
+    b.wait("observations", lambda: b.js("return document.querySelector('#observations, #no-observations') !== null"))
+    coords = b.js("return Object.assign({}, document.getElementById('place-coords').dataset)")
+    reply = srv.rest(f"/v1/assets/{asset}/observations?x={coords['x']}&y={coords['y']}&z={coords['z']}&radiusM={coords['radius']}")
+    want = [(o["sessionId"], o["captureTime"][:10]) for o in reply.get("observations", [])]
+    shown = b.js("return [...document.querySelectorAll('#observations li')].map((e) => [e.dataset.session, e.querySelector('[data-field=date]').textContent])")
+    check([tuple(x) for x in shown] == want, f"observations on the page {shown} vs REST {want}")
+    check(len(want) >= 2, f"a place on session {sid}'s path is seen by >= 2 sessions: {want}")
+    b.wait("thumbnails", lambda: b.js("const i = [...document.querySelectorAll('#observations img')];"
+                                      "return i.length > 0 && i.every((x) => x.complete && x.naturalWidth > 0)"))
+    check(b.js("return document.querySelectorAll('#observations img').length") == len(want), "one thumbnail per observation")
+    check(b.js("return location.hash.includes('place=')"), "the place is in the address (a link to it)")
+    b.check_console()
+    b.shot("05-place")
+    return [o[0] for o in want]
+
+
+def case_compare(b, srv, ids):
+    for sid in ids[:2]:
+        b.click(f"#cmp-{sid}")
+    b.click("#compare-selected")
+    b.wait_ready("compare")
+    b.wait("both images", lambda: b.js("const i = [...document.querySelectorAll('.compare img')];"
+                                       "return i.length === 2 && i.every((x) => x.complete && x.naturalWidth > 0)"))
+    rel = text(b, "#relative-pose [data-field=camera]")
+    check(rel and " m (" in rel and "rotation" in rel, f"relative pose shown: {rel}")
+    b.wait_map("compare-map", trajectories=2)
+    b.check_console()
+    b.shot("06-compare")
+
+
+def case_upload_job(b, srv, asset, session_dir):
+    before = {s["sessionId"] for s in list_sessions(srv, asset)}
+    b.open(f"/assets/{asset}")
+    from selenium.webdriver.common.by import By
+    # The session folder itself: the page builds the ustar, its SHA-256 and the chunks' CRC-32.
+    b.d.find_element(By.ID, "upload-folder").send_keys(session_dir)
+    name = b.d.find_element(By.ID, "upload-name")
+    name.clear()
+    name.send_keys("visit-2")
+    b.click("#upload-start")
+    b.wait("the upload to be archived", lambda: b.js("return document.getElementById('upload-done') !== null || document.querySelector('#upload-status .error') !== null"), 300)
+    check(b.js("return document.getElementById('upload-done') !== null"), f"upload failed: {text(b, '#upload-status')}")
+    new = [s for s in list_sessions(srv, asset) if s["sessionId"] not in before]
+    check(len(new) == 1 and new[0]["name"] == "visit-2", f"REST lists the uploaded session: {new}")
+    sid = new[0]["sessionId"]
+    b.click("#upload-align")
+    b.wait_ready("session")
+    job_id = b.wait("the job in the address", lambda: b.js("const m = location.hash.match(/job=(\\d+)/); return m && m[1]"))
+    b.open(f"/jobs?job={job_id}")
+    seen = []
+
+    def progress():
+        row = b.js("const r = document.querySelector(`#jobs-table tr[data-job='${arguments[0]}']`);"
+                   "return r ? [r.dataset.state, r.querySelector('[data-field=progress]').textContent] : null", job_id)
+        if row and (not seen or seen[-1] != row):
+            seen.append(row)
+            if len(seen) == 2:
+                b.shot("07-job-running")
+        return row and row[0] == "JOB_STATE_SUCCEEDED" and b.js("return document.getElementById('followed-done') !== null")
+    b.wait(f"job {job_id} to succeed on the jobs page", progress, 600)
+    log(f"job {job_id} as the page showed it: {seen}")
+    check(any(st == "JOB_STATE_RUNNING" for st, _ in seen), "the page showed the job running before it finished")
+    check(len(seen) >= 3, f"live progress: the row changed {len(seen)} times")
+    job = srv.rest(f"/v1/jobs/{job_id}")
+    check(job["state"] == "JOB_STATE_SUCCEEDED", f"REST: job {job}")
+    check(srv.rest(f"/v1/sessions/{sid}")["state"] == "SESSION_STATE_ALIGNED", "REST: the uploaded session is aligned")
+    b.check_console()
+    b.shot("08-jobs")
+
+
+def case_keyboard(b, asset):
+    from selenium.webdriver.common.keys import Keys
+    b.open(f"/assets/{asset}")
+    b.d.refresh()  # Tab then starts at the top of the document, as for a fresh visit
+    b.wait_ready("asset")
+    b.wait_map("map")
+    body = b.d.switch_to.active_element
+    reached = []
+    for _ in range(40):
+        body.send_keys(Keys.TAB)
+        body = b.d.switch_to.active_element
+        reached.append(body.get_attribute("id") or body.tag_name)
+        if reached[-1] == "map":
+            break
+    check(reached[0] == "skip", f"the first Tab stop is the skip link: {reached[:3]}")
+    check(reached[-1] == "map", f"the map is reachable with Tab: {reached}")
+    body.send_keys(Keys.ENTER)
+    b.wait("the place panel after Enter", lambda: b.js("return document.querySelector('#observations, #no-observations') !== null"))
+    b.check_console()
+
+
+def case_phone(b, srv, asset, sid):
+    b.viewport(390, 844, mobile=True)
+    try:
+        for fragment, shot in ((f"/assets/{asset}", "09-phone-asset"), (f"/sessions/{sid}", "10-phone-session"), ("/jobs", None), ("/", None)):
+            b.open(fragment)
+            if fragment.startswith("/assets"):
+                b.wait_map("map")
+            width = b.js("return document.documentElement.scrollWidth")
+            check(width <= 390, f"{fragment} is {width} px wide on a 390 px phone")
+            if shot:
+                b.shot(shot)
+    finally:
+        b.viewport(1280, 800)
+
+
+def case_contrast(b, fragments):
+    for fragment in fragments:
+        b.open(fragment)
+        bad = b.js(CONTRAST_JS)
+        check(not bad, f"{fragment}: low-contrast text:\n" + "\n".join(bad))
+
+
+def fixtures():
+    bridge = simulated("web-bridge", "--scene", "bridge", "--seed", "11", "--sessions", "3", "--duration", "8")
+    lidar = simulated("web-lidar", "--scene", "lab", "--seed", "5", "--sessions", "1", "--duration", "2",
+                      "--lidar-rate", "5", "--no-images")
+    return bridge, lidar
+
+
+def build_archive(srv, bridge, lidar, work, t0):
+    """Asset 'bridge': visit-0 (root), visit-1 (aligned by the CLI); asset 'many': 50 lidar-only
+    sessions (the first is the root). Returns the bridge's session ids."""
+    srv.cli("create-asset", "bridge", "--display-name", "Bridge B-11", "--description", "Simulated inspections of a bridge (vlma-sim)")
+    ids = [srv.upload(os.path.join(bridge, f"session_{k}"), "bridge", f"visit-{k}") for k in (0, 1)]
+    srv.cli("align", str(ids[1]), "--no-wait")
+    log(f"uploaded and queued the alignment after {time.time() - t0:.0f} s")
+    srv.cli("create-asset", "many", "--display-name", "Fifty visits")
+    with concurrent.futures.ThreadPoolExecutor(3) as pool:
+        list(pool.map(lambda kd: srv.upload(kd[1], "many", f"m{kd[0]:02d}"),
+                      enumerate(many_sessions(os.path.join(lidar, "session_0"), 50, work))))
+    log(f"50 sessions of 'many' uploaded after {time.time() - t0:.0f} s")
+    job = srv.rest(f"/v1/jobs?sessionId={ids[1]}")["jobs"][0]["jobId"]
+    deadline = time.time() + 900
+    while srv.rest(f"/v1/jobs/{job}")["state"] in ("JOB_STATE_QUEUED", "JOB_STATE_RUNNING") and time.time() < deadline:
+        time.sleep(0.5)
+    check(srv.rest(f"/v1/sessions/{ids[1]}")["state"] == "SESSION_STATE_ALIGNED", "visit-1 aligned")
+    return [str(i) for i in ids]
+
+
+def run_cases(b, srv, ids, bridge, only=None):
+    cases = [
+        ("assets", lambda: case_assets(b, srv)),
+        ("asset", lambda: check_asset_page(b, srv, "bridge", "03-asset")),
+        ("session", lambda: case_session(b, srv, ids[1])),
+        ("place+compare", lambda: case_compare(b, srv, case_place(b, srv, "bridge", ids[1]))),
+        ("upload+job", lambda: (case_upload_job(b, srv, "bridge", os.path.join(bridge, "session_2")),
+                                check_asset_page(b, srv, "bridge", "03-asset-after-upload"))),
+        ("many", lambda: check_asset_page(b, srv, "many", "11-many")),
+        ("keyboard", lambda: case_keyboard(b, "bridge")),
+        ("phone", lambda: case_phone(b, srv, "bridge", ids[1])),
+        ("contrast", lambda: case_contrast(b, ["/", "/assets/bridge", f"/sessions/{ids[1]}", "/jobs", "/assets/many"])),
+    ]
+    for name, fn in cases:
+        if only is None or name in only:
+            t = time.time()
+            fn()
+            log(f"{name}: passed in {time.time() - t:.1f} s")
+
+
+def main():
+    for tool in (f"{BIN}/vlma-server", f"{BIN}/vlma", f"{BIN}/vlma-sim", CHROMIUM, CHROMEDRIVER):
+        if not os.access(tool, os.X_OK):
+            print(f"SKIP: {tool} is missing (scripts/setup.sh installs chromium and chromium-driver)", flush=True)
+            return 77
+    try:
+        import selenium  # noqa: F401  (Debian's python3-selenium)
+    except ImportError:
+        print(f"SKIP: {sys.executable} has no selenium (Debian package python3-selenium)", flush=True)
+        return 77
+    os.makedirs(OUT, exist_ok=True)
+    work = tempfile.mkdtemp(prefix="vlma_web_")
+    t0 = time.time()
+    srv = b = None
+    try:
+        bridge, lidar = fixtures()
+        srv = Server(os.path.join(work, "data"))
+        b = Browser(srv.url, os.path.join(work, "chromium-profile"))
+        log("empty archive")
+        b.open("/")
+        check(b.js("return document.getElementById('no-assets') !== null"), "the empty archive is said so")
+        b.shot("01-empty")
+        ids = build_archive(srv, bridge, lidar, work, t0)
+        log(f"archive ready after {time.time() - t0:.0f} s")
+        run_cases(b, srv, ids, bridge)
+    except Failure as f:
+        print(f"FAIL: {f}", flush=True)
+        if b:
+            try:
+                b.shot("failure")
+            except Exception:  # noqa: BLE001 - the failure itself is what matters
+                pass
+        return 1
+    finally:
+        if b:
+            b.quit()
+        if srv:
+            srv.stop()
+        shutil.rmtree(work, ignore_errors=True)
+    log(f"passed in {time.time() - t0:.0f} s; screenshots in {OUT}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
