@@ -22,7 +22,10 @@ add_custom_command(OUTPUT ${VLMA_WEB_CPP}
 add_library(vlma_transport
   metrics.cpp
   status_map.cpp
+  rest_fields.cpp
   rest_gateway.cpp
+  rest_routes.cpp
+  rest_stream.cpp
   transport.cpp
   web_assets.cpp
   ${VLMA_WEB_CPP})
