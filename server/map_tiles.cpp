@@ -221,22 +221,18 @@ Result<std::shared_ptr<const MapTiles::State>> MapTiles::CurrentState(const std:
                                                                       const CancelFn& cancelled) {
   if (asset_name.empty()) return InvalidArgument("asset is required");
   VLMA_ASSIGN_OR_RETURN(const AssetRecord asset, archive_.FindAsset(asset_name));
-  VLMA_ASSIGN_OR_RETURN(const std::vector<SessionRecord> sessions, SessionsByCaptureTime(archive_, asset.id));
-  // Identity of each placed session's placement: a re-alignment stores a new record.
-  std::vector<std::pair<const SessionRecord*, std::string>> placed;
+  // Identity of each placed session's placement (a re-alignment stores a new record): one
+  // cheap query decides whether the cached state is still the map.
+  VLMA_ASSIGN_OR_RETURN(const std::vector<PlacementStamp> stamps, archive_.ListPlacementStamps(asset.id));
+  std::map<std::int64_t, std::string> identities;
   std::string fingerprint = std::to_string(asset.id) + "|" + std::to_string(options_.base_voxel_m) + "|" +
                             std::to_string(options_.tile_grid) + "|" + std::to_string(options_.max_range_m);
-  for (const SessionRecord& s : sessions) {
-    if (!IsPlaced(s.alignment_state)) continue;
-    std::string identity = AlignmentStateName(s.alignment_state);
-    Result<AlignmentRecord> a = archive_.LoadAlignment(s.id);
-    if (a.ok()) {
-      identity.append(".").append(std::to_string(a->created_at)).append(".").append(std::to_string(a->job_id));
-    } else if (a.status().code() != StatusCode::kNotFound) {
-      return a.status();
-    }
-    fingerprint.append("|").append(std::to_string(s.id)).append(":").append(identity);
-    placed.emplace_back(&s, std::move(identity));
+  for (const PlacementStamp& p : stamps) {
+    if (!IsPlaced(p.state)) continue;
+    std::string identity = AlignmentStateName(p.state);
+    identity.append(".").append(std::to_string(p.alignment_created_at)).append(".").append(std::to_string(p.alignment_job_id));
+    fingerprint.append("|").append(std::to_string(p.session_id)).append(":").append(identity);
+    identities.emplace(p.session_id, std::move(identity));
   }
   const std::string version = Hex(Fnv(fingerprint));
   const auto now = std::chrono::steady_clock::now();
@@ -252,6 +248,12 @@ Result<std::shared_ptr<const MapTiles::State>> MapTiles::CurrentState(const std:
   state->asset = asset.name;
   state->version = version;
   state->checked = now;
+  VLMA_ASSIGN_OR_RETURN(const std::vector<SessionRecord> sessions, SessionsByCaptureTime(archive_, asset.id));
+  std::vector<std::pair<const SessionRecord*, std::string>> placed;
+  for (const SessionRecord& s : sessions) {
+    auto it = identities.find(s.id);
+    if (it != identities.end()) placed.emplace_back(&s, it->second);
+  }
   for (const auto& [session, identity] : placed) {
     VLMA_ASSIGN_OR_RETURN(std::shared_ptr<const Cloud> cloud, SessionCloud(*session, identity, cancelled));
     if (cloud->points.empty()) continue;

@@ -46,8 +46,8 @@ struct MapTileOptions {
   size_t cloud_cache_bytes = 512u << 20;  ///< session clouds kept in memory (3 floats a point)
   size_t tile_cache_bytes = 64u << 20;    ///< cut tiles kept in memory
   /// A tile request naming the map's current version is served from memory for this long
-  /// after the archive was last checked for changes; later ones check again (one session
-  /// list and alignment read per asset), so a changed map is noticed within this delay.
+  /// after the archive was last checked for changes; later ones check again (one query per
+  /// asset, Archive::ListPlacementStamps), so a changed map is noticed within this delay.
   std::chrono::milliseconds revalidate_after{2000};
   Status Validate() const;  ///< INVALID_ARGUMENT naming the field
 };

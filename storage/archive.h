@@ -229,6 +229,15 @@ struct KeyframeThumbnail {
   std::vector<std::uint8_t> jpeg;   ///< as stored at ingest
 };
 
+/// What identifies a session's placement (ListPlacementStamps): a new alignment has a new
+/// created_at.
+struct PlacementStamp {
+  std::int64_t session_id = 0;
+  AlignmentState state = AlignmentState::kPending;
+  TimeNs alignment_created_at = 0;   ///< of the stored alignment; 0 without one
+  std::int64_t alignment_job_id = 0; ///< of the stored alignment; 0 without one
+};
+
 struct NearbyKeyframe {
   std::int64_t session_id = 0;
   std::int64_t keyframe_index = 0;
@@ -324,6 +333,9 @@ class Archive {
   /// that have one (only reference keyframes do). NOT_FOUND when the session has none (e.g.
   /// a lidar-only session) or does not exist.
   Result<KeyframeThumbnail> LoadThumbnailNear(std::int64_t session_id, TimeNs stamp);
+  /// Every session of the asset (by id) with its state and stored alignment's identity, in
+  /// one query (cheap enough to ask on every request). NOT_FOUND for an unknown asset.
+  Result<std::vector<PlacementStamp>> ListPlacementStamps(std::int64_t asset_id);
   /// Stamp of every scan; scan i = element i.
   Result<std::vector<TimeNs>> ScanStamps(std::int64_t session_id);
   /// NOT_FOUND naming the index when out of range; DATA_LOSS for a damaged blob.

@@ -1369,6 +1369,38 @@ TEST(ArchiveSessions, ThumbnailNearestInTime) {
   EXPECT_EQ(archive->LoadThumbnailNear(9999, t0).status().code(), StatusCode::kNotFound);
 }
 
+TEST(ArchiveAlignment, PlacementStampsFollowEveryStoredAlignment) {
+  TempDir dir;
+  auto archive = OpenOrDie(dir.db());
+  ASSERT_NE(archive, nullptr);
+  const std::int64_t asset = *archive->CreateAsset("a");
+  NewSession root = MakeSession("root", 20, 1);
+  root.defines_asset_frame = true;
+  const std::int64_t r = *archive->InsertSession(asset, root);
+  const std::int64_t s = *archive->InsertSession(asset, MakeSession("second", 20, 1, 3.0));
+  auto stamps = archive->ListPlacementStamps(asset);
+  ASSERT_TRUE(stamps.ok()) << stamps.status().ToString();
+  ASSERT_EQ(stamps->size(), 2u);
+  EXPECT_EQ((*stamps)[0].session_id, r);
+  EXPECT_EQ((*stamps)[0].state, AlignmentState::kRoot);
+  EXPECT_EQ((*stamps)[1].state, AlignmentState::kPending);
+  EXPECT_EQ((*stamps)[1].alignment_created_at, 0);
+  AlignmentRecord a;
+  a.state = AlignmentState::kAligned;
+  a.method = "vlma";
+  a.job_id = 7;
+  a.T_asset_session = SE3Spline::Constant(Pose::Identity(), 0, 1).parameters();
+  ASSERT_TRUE(archive->StoreAlignment(s, a).ok());
+  const PlacementStamp first = (*archive->ListPlacementStamps(asset))[1];
+  EXPECT_EQ(first.state, AlignmentState::kAligned);
+  EXPECT_EQ(first.alignment_job_id, 7);
+  EXPECT_GT(first.alignment_created_at, 0);
+  ASSERT_TRUE(archive->StoreAlignment(s, a).ok());
+  EXPECT_NE((*archive->ListPlacementStamps(asset))[1].alignment_created_at, first.alignment_created_at)
+      << "a new alignment of the same session is told apart";
+  EXPECT_EQ(archive->ListPlacementStamps(999).status().code(), StatusCode::kNotFound);
+}
+
 TEST(ArchiveSize, RealisticScansPerSessionAndFileSize) {
   TempDir dir;
   auto archive = OpenOrDie(dir.db());

@@ -1,4 +1,5 @@
-// Archive: keyframe thumbnails, one at a time (the web page's observation views).
+// Archive: small reads for viewers (the web page): one keyframe thumbnail, the placement
+// identity of every session of an asset.
 
 #include "storage/archive.h"
 #include "storage/archive_impl.h"
@@ -31,6 +32,33 @@ Result<KeyframeThumbnail> Archive::LoadThumbnailNear(std::int64_t session_id, Ti
   if (!row) return Internal("session " + std::to_string(session_id) + ": keyframe vanished inside a read transaction");
   out.jpeg = blob.Blob(0);
   return out;
+}
+
+Result<std::vector<PlacementStamp>> Archive::ListPlacementStamps(std::int64_t asset_id) {
+  std::lock_guard<std::mutex> lock(impl_->mutex);
+  Database& db = *impl_->db;
+  VLMA_ASSIGN_OR_RETURN(Transaction tx, Transaction::Begin(db, Transaction::Kind::kRead));
+  VLMA_RETURN_IF_ERROR(storage_internal::RequireAsset(db, asset_id));
+  VLMA_ASSIGN_OR_RETURN(Statement stmt,
+                        db.Prepare("SELECT s.id, s.alignment_state, coalesce(a.created_at, 0), coalesce(a.job_id, 0) "
+                                   "FROM sessions s LEFT JOIN alignments a ON a.session_id = s.id "
+                                   "WHERE s.asset_id = ? ORDER BY s.id"));
+  stmt.Bind(1, asset_id);
+  std::vector<PlacementStamp> out;
+  for (;;) {
+    VLMA_ASSIGN_OR_RETURN(const bool row, stmt.Step());
+    if (!row) return out;
+    PlacementStamp p;
+    p.session_id = stmt.Int(0);
+    const std::int64_t state = stmt.Int(1);
+    if (state < 0 || state > static_cast<std::int64_t>(AlignmentState::kFailed)) {
+      return DataLoss("session " + std::to_string(p.session_id) + ": unknown alignment state " + std::to_string(state));
+    }
+    p.state = static_cast<AlignmentState>(state);
+    p.alignment_created_at = stmt.Int(2);
+    p.alignment_job_id = stmt.Int(3);
+    out.push_back(p);
+  }
 }
 
 }  // namespace vlma
