@@ -33,6 +33,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import traceback
 import urllib.error
 import urllib.request
 
@@ -161,7 +162,7 @@ class Browser:
     def js(self, script, *args):
         return self.d.execute_script(script, *args)
 
-    def open(self, fragment):
+    def open(self, fragment, expect_error=False):
         """Goes to a view (a fragment change re-renders in place; the same address reloads)."""
         url = f"{self.base}/#{fragment}"
         self.js("const m = document.getElementById('main'); if (m) m.removeAttribute('data-ready')")
@@ -169,7 +170,7 @@ class Browser:
             self.d.refresh()
         else:
             self.d.get(url)
-        return self.wait_ready()
+        return self.wait_ready(expect_error=expect_error)
 
     def wait(self, what, fn, timeout=120):
         deadline = time.time() + timeout
@@ -180,13 +181,17 @@ class Browser:
             time.sleep(0.2)
         raise Failure(f"timed out waiting for {what}")
 
-    def wait_ready(self, view=None):
+    def wait_ready(self, view=None, expect_error=False):
         def ready():
             st = self.js("const m = document.getElementById('main'); return m ? [m.dataset.ready, m.dataset.view, m.innerText.slice(0, 300)] : null")
             return st if st and st[0] in ("true", "error") and (view is None or st[1] == view) else None
         st = self.wait(f"the {view or 'page'} to be ready", ready)
+        if expect_error:
+            return st
         check(st[0] == "true", f"the page shows an error: {st[2]}")
         self.check_console()
+        widths = self.js("const e = document.documentElement; return [e.scrollWidth, e.clientWidth]")
+        check(widths[0] <= widths[1], f"the {st[1]} page is {widths[0]} px wide in a {widths[1]} px window (horizontal scrolling)")
         return st
 
     def wait_map(self, canvas_id="map", trajectories=None):
@@ -199,10 +204,13 @@ class Browser:
             return d
         return self.wait(f"map #{canvas_id} drawn (points and {trajectories} trajectories)", drawn)
 
-    def check_console(self):
-        """Fails on any console error (script errors, failed requests)."""
+    def check_console(self, allowed=None):
+        """Fails on any console error (script errors, failed requests) but those matching the
+        regular expression `allowed` (a request a case makes fail on purpose)."""
         errors = [e for e in self.d.get_log("browser") if e["level"] in ("SEVERE", "ERROR")]
-        check(not errors, "JavaScript console errors:\n" + "\n".join(e["message"][:400] for e in errors))
+        unexpected = [e for e in errors if not (allowed and re.search(allowed, e["message"]))]
+        check(not unexpected, "JavaScript console errors:\n" + "\n".join(e["message"][:400] for e in unexpected))
+        return errors
 
     def shot(self, name, full=False):
         path = os.path.join(OUT, name + ".png")
@@ -291,7 +299,7 @@ def case_assets(b, srv):
         sessions = list_sessions(srv, a["name"])
         row = f'tr[data-asset="{a["name"]}"]'
         check(text(b, f"{row} [data-field=sessions]") == str(len(sessions)), f"{a['name']}: session count")
-        dates = sorted(s["captureTime"][:10] for s in sessions)
+        dates = sorted(s["captureTime"][:10] for s in sessions) or ["—"]
         check(text(b, f"{row} [data-field=first]") == dates[0], f"{a['name']}: first inspection")
         check(text(b, f"{row} [data-field=last]") == dates[-1], f"{a['name']}: last inspection")
         shown = b.js("return Object.fromEntries([...document.querySelectorAll(arguments[0] + ' [data-field=states] [data-state]')]"
@@ -422,6 +430,33 @@ def case_upload_job(b, srv, asset, session_dir):
     b.shot("08-jobs")
 
 
+def case_lidar_only_place(b, srv, asset):
+    """A place on an asset of lidar-only sessions: the observation says there is no image."""
+    root = next(s for s in list_sessions(srv, asset) if s["state"] == "SESSION_STATE_ROOT")
+    p = srv.rest(f"/v1/sessions/{root['sessionId']}/trajectory?frame=asset")["samples"][0]["pose"]
+    b.click_map("map", p["x"], p["y"])
+    b.wait("observations", lambda: b.js("return document.querySelector('#observations, #no-observations') !== null"))
+    shown = b.js("return [...document.querySelectorAll('#observations li')].map((e) => [e.dataset.session, e.querySelector('.thumb-none') !== null])")
+    check([root["sessionId"], True] in shown, f"the lidar-only root is listed without an image: {shown}")
+    b.check_console()
+    b.shot("12-many-place")
+
+
+def case_errors(b, srv):
+    """Unknown ids and addresses: a sentence for people, nothing broken."""
+    st = b.open("/sessions/999999", expect_error=True)
+    check(st[0] == "error" and "not found" in st[2].lower() and "999999" in st[2], f"an unknown session is said so: {st[2]}")
+    errors = b.check_console(allowed=r"/v1/sessions/999999 .*404")
+    check(len(errors) >= 1, "the 404 of the unknown session was requested (and is the only console error)")
+    b.shot("13-unknown-session")
+    st = b.open("/nowhere/at/all")
+    check("Page not found" in st[2], f"an unknown address: {st[2]}")
+    st = b.open("/assets/empty-asset")
+    check(b.js("return document.getElementById('no-sessions') !== null"), "an asset without sessions says so")
+    b.wait("the empty map's note", lambda: "No map points yet" in (text(b, "#map-note") or ""))
+    b.check_console()
+
+
 def case_keyboard(b, asset):
     from selenium.webdriver.common.keys import Keys
     b.open(f"/assets/{asset}")
@@ -476,13 +511,15 @@ def build_archive(srv, bridge, lidar, work, t0):
     """Asset 'bridge': visit-0 (root), visit-1 (aligned by the CLI); asset 'many': 50 lidar-only
     sessions (the first is the root). Returns the bridge's session ids."""
     srv.cli("create-asset", "bridge", "--display-name", "Bridge B-11", "--description", "Simulated inspections of a bridge (vlma-sim)")
+    srv.cli("create-asset", "empty-asset")
     ids = [srv.upload(os.path.join(bridge, f"session_{k}"), "bridge", f"visit-{k}") for k in (0, 1)]
     srv.cli("align", str(ids[1]), "--no-wait")
     log(f"uploaded and queued the alignment after {time.time() - t0:.0f} s")
     srv.cli("create-asset", "many", "--display-name", "Fifty visits")
+    copies = many_sessions(os.path.join(lidar, "session_0"), 50, work)
+    srv.upload(copies[0], "many", "m00")  # the root, first
     with concurrent.futures.ThreadPoolExecutor(3) as pool:
-        list(pool.map(lambda kd: srv.upload(kd[1], "many", f"m{kd[0]:02d}"),
-                      enumerate(many_sessions(os.path.join(lidar, "session_0"), 50, work))))
+        list(pool.map(lambda k: srv.upload(copies[k], "many", f"m{k:02d}"), range(1, len(copies))))
     log(f"50 sessions of 'many' uploaded after {time.time() - t0:.0f} s")
     job = srv.rest(f"/v1/jobs?sessionId={ids[1]}")["jobs"][0]["jobId"]
     deadline = time.time() + 900
@@ -500,7 +537,8 @@ def run_cases(b, srv, ids, bridge, only=None):
         ("place+compare", lambda: case_compare(b, srv, case_place(b, srv, "bridge", ids[1]))),
         ("upload+job", lambda: (case_upload_job(b, srv, "bridge", os.path.join(bridge, "session_2")),
                                 check_asset_page(b, srv, "bridge", "03-asset-after-upload"))),
-        ("many", lambda: check_asset_page(b, srv, "many", "11-many")),
+        ("many", lambda: (check_asset_page(b, srv, "many", "11-many"), case_lidar_only_place(b, srv, "many"))),
+        ("errors", lambda: case_errors(b, srv)),
         ("keyboard", lambda: case_keyboard(b, "bridge")),
         ("phone", lambda: case_phone(b, srv, "bridge", ids[1])),
         ("contrast", lambda: case_contrast(b, ["/", "/assets/bridge", f"/sessions/{ids[1]}", "/jobs", "/assets/many"])),
@@ -537,8 +575,8 @@ def main():
         ids = build_archive(srv, bridge, lidar, work, t0)
         log(f"archive ready after {time.time() - t0:.0f} s")
         run_cases(b, srv, ids, bridge)
-    except Failure as f:
-        print(f"FAIL: {f}", flush=True)
+    except Exception as f:  # noqa: BLE001 - a check that failed, or the test itself
+        print(f"FAIL: {f}" if isinstance(f, Failure) else f"FAIL: {traceback.format_exc()}", flush=True)
         if b:
             try:
                 b.shot("failure")

@@ -80,7 +80,9 @@ async function errorOf(res, method, path) {
   let body = null;
   try { body = await res.json(); } catch (_) { /* not JSON */ }
   const err = new ApiError(res.status, body && body.status, body && body.message, method, path);
-  if (err.needsSignIn) window.dispatchEvent(new CustomEvent('vlma-signin-needed', { detail: describeError(err) }));
+  // 401: no or a bad token; 403: a token whose role or assets do not allow this. Both
+  // offer to sign in (again, with another token).
+  if (err.needsSignIn || err.forbidden) window.dispatchEvent(new CustomEvent('vlma-signin-needed', { detail: describeError(err) }));
   return err;
 }
 

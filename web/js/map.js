@@ -117,6 +117,7 @@ export class MapView {
 
   zoomBy(factor, sx, sy) {
     if (!this.view) return;
+    this.lastInput = performance.now();
     const w = this.canvas.clientWidth, hgt = this.canvas.clientHeight;
     if (sx === undefined) { sx = w / 2; sy = hgt / 2; }
     const before = this.toWorld(sx, sy);
@@ -128,6 +129,7 @@ export class MapView {
   }
 
   panBy(dxPx, dyPx) {
+    this.lastInput = performance.now();
     this.view.cx -= dxPx / this.view.scale;
     this.view.cy += dyPx / this.view.scale;
     this.schedule();
@@ -247,11 +249,24 @@ export class MapView {
     const t0 = performance.now();
     const dpr = c.width / Math.max(1, c.clientWidth);
     const W = c.width, H = c.height;
-    const image = ctx.createImageData(W, H);
-    const pixels = new Uint32Array(image.data.buffer);
-    pixels.fill(packColor(BACKGROUND));
     let drawn = 0, level = -1, waiting = false;
-    if (this.showPoints && !this.store.empty) {
+    if (this.moving()) {
+      // While the view moves, the last point image is shifted and scaled (cheap at any
+      // point count); the points are drawn afresh once the input pauses.
+      this.blitLayer(ctx, W, H, dpr);
+      drawn = this.layer ? this.layer.drawn : 0;
+      waiting = true;
+      clearTimeout(this.settle);
+      this.settle = setTimeout(() => this.schedule(), 140);
+    } else {
+      const image = ctx.createImageData(W, H);
+      const pixels = new Uint32Array(image.data.buffer);
+      pixels.fill(packColor(BACKGROUND));
+      ({ drawn, level, waiting } = this.drawPoints(pixels, W, H, dpr));
+      ctx.putImageData(image, 0, 0);
+      this.keepLayer(image, drawn);
+    }
+    ctx.save();
       const corner0 = this.toWorld(0, c.clientHeight), corner1 = this.toWorld(c.clientWidth, 0);
       const box = { x0: corner0.x, y0: corner0.y, x1: corner1.x, y1: corner1.y };
       const plan = this.store.plan(box, this.view.scale * dpr);
@@ -263,10 +278,6 @@ export class MapView {
         const tile = this.store.bestAvailable(t);
         if (tile) draw.add(tile);
       }
-      drawn = this.rasterise([...draw].sort((a, b) => a.level - b.level), pixels, W, H, dpr);
-    }
-    ctx.putImageData(image, 0, 0);
-    ctx.save();
     ctx.scale(dpr, dpr);
     const trajectories = this.showTrajectories ? this.drawTrajectories(ctx) : 0;
     this.drawPlace(ctx);
@@ -284,6 +295,50 @@ export class MapView {
     const err = this.store.lastError;
     this.status.textContent = err ? `Some map tiles could not be loaded: ${err.message}` :
       (this.showPoints && !this.store.empty ? `${formatCount(drawn)} points${waiting ? ' · loading…' : ''}` : '');
+  }
+
+  /// Plans, requests and rasterises the tiles of the current view into `pixels`.
+  drawPoints(pixels, W, H, dpr) {
+    if (!this.showPoints || this.store.empty) return { drawn: 0, level: -1, waiting: false };
+    const c = this.canvas;
+    const corner0 = this.toWorld(0, c.clientHeight), corner1 = this.toWorld(c.clientWidth, 0);
+    const box = { x0: corner0.x, y0: corner0.y, x1: corner1.x, y1: corner1.y };
+    const plan = this.store.plan(box, this.view.scale * dpr);
+    this.store.request(plan.tiles);
+    const draw = new Set();
+    for (const t of plan.tiles) {
+      const tile = this.store.bestAvailable(t);
+      if (tile) draw.add(tile);
+    }
+    const drawn = this.rasterise([...draw].sort((a, b) => a.level - b.level), pixels, W, H, dpr);
+    return { drawn, level: plan.level, waiting: this.store.pending(plan.tiles) };
+  }
+
+  moving() {
+    return this.layer && performance.now() - (this.lastInput || 0) < 120;
+  }
+
+  keepLayer(image, drawn) {
+    if (!this.layer || this.layer.canvas.width !== image.width || this.layer.canvas.height !== image.height) {
+      const canvas = document.createElement('canvas');
+      canvas.width = image.width;
+      canvas.height = image.height;
+      this.layer = { canvas };
+    }
+    this.layer.canvas.getContext('2d').putImageData(image, 0, 0);
+    Object.assign(this.layer, { cx: this.view.cx, cy: this.view.cy, scale: this.view.scale, drawn });
+  }
+
+  /// The kept point image moved to the current view: screen' = (screen - centre) * r +
+  /// centre + (layer centre - view centre) * scale, in device pixels.
+  blitLayer(ctx, W, H, dpr) {
+    const L = this.layer, r = this.view.scale / L.scale;
+    ctx.fillStyle = `rgb(${BACKGROUND.join(',')})`;
+    ctx.fillRect(0, 0, W, H);
+    const ox = W / 2 - (W / 2) * r + (L.cx - this.view.cx) * this.view.scale * dpr;
+    const oy = H / 2 - (H / 2) * r - (L.cy - this.view.cy) * this.view.scale * dpr;
+    ctx.imageSmoothingEnabled = r < 1;
+    ctx.drawImage(L.canvas, ox, oy, W * r, H * r);
   }
 
   heightColorTable() {

@@ -65,7 +65,10 @@ export async function render(main, where, { signal }) {
   const rows = new Map();
   for (const s of sessions) {
     const id = String(s.sessionId);
-    const box = h('input', { type: 'checkbox', id: `show-${id}`, checked: isPlaced(s.state), disabled: !isPlaced(s.state), dataset: { session: id } });
+    const box = h('input', {
+      type: 'checkbox', id: `show-${id}`, checked: isPlaced(s.state), disabled: !isPlaced(s.state), dataset: { session: id },
+      'aria-label': isPlaced(s.state) ? `Show ${s.name} on the map` : `${s.name} is not placed in the asset frame`,
+    });
     box.addEventListener('change', () => map.setVisible(id, box.checked));
     const q = h('span', { class: 'quality small', dataset: { field: 'quality' } });
     const row = h('li', { dataset: { session: id, state: sessionState(s.state).name } },
@@ -222,12 +225,23 @@ function drawTimeline(el, sessions, colors, quality) {
     }, h('span', { 'aria-hidden': 'true' }, st.glyph)));
   });
   strip.style.height = `${rowsUsed * 24 + 4}px`;
+  // Names and quality under the marks, where they do not run into each other.
+  const labels = h('div', { class: 'tl-labels' });
+  let lastLabel = -Infinity;
+  sessions.forEach((s, i) => {
+    const x = pos(times[i]);
+    if (x - lastLabel < 12) return;
+    lastLabel = x;
+    const q = quality.get(String(s.sessionId));
+    labels.append(h('span', { style: { left: `${x}%` }, class: `small${x > 85 ? ' end' : ''}` }, h('span', { class: 'strong' }, s.name),
+      q ? h('span', { class: 'muted' }, ` ${q.acceptedMatches || 0} matches · ${fmtNumber(Number(q.translationResidualRmsM || 0) * 100, 1)} cm`) : null));
+  });
   const axis = h('div', { class: 'tl-axis' });
   for (const f of [0, 0.25, 0.5, 0.75, 1]) {
     if (t1 === t0 && f !== 0.5) continue;
     axis.append(h('span', { style: { left: `${3 + 94 * f}%` } }, fmtDate(new Date(t0 + f * (t1 - t0)).toISOString())));
   }
-  el.append(strip, axis, h('p', { class: 'muted small tl-key' }, '★ root · ● aligned · ○ pending · ◌ no overlap · ✕ failed. Colour = capture date, as on the map.'));
+  el.append(strip, labels, axis, h('p', { class: 'muted small tl-key' }, '★ root · ● aligned · ○ pending · ◌ no overlap · ✕ failed. Colour = capture date, as on the map.'));
 }
 
 function uploadPanel(assetName) {
