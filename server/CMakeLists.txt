@@ -19,7 +19,9 @@ add_custom_command(OUTPUT ${VLMA_WEB_CPP}
   COMMENT "Embedding the web page (${PROJECT_SOURCE_DIR}/web)"
   VERBATIM)
 
+find_package(ZLIB REQUIRED)
 add_library(vlma_transport
+  http_body.cpp
   metrics.cpp
   status_map.cpp
   rest_fields.cpp
@@ -32,7 +34,7 @@ add_library(vlma_transport
 target_include_directories(vlma_transport PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(vlma_transport
   PUBLIC vlma_core vlma_proto gRPC::grpc++
-  PRIVATE gRPC::grpc++_reflection PkgConfig::CPPHTTPLIB)
+  PRIVATE gRPC::grpc++_reflection PkgConfig::CPPHTTPLIB ZLIB::ZLIB)
 
 # vlma_ingest: engine glue of the archive (session -> archive rows, archive -> engine
 # inputs, alignment against every placed session of an asset). No gRPC here.
@@ -48,7 +50,6 @@ target_link_libraries(vlma_ingest
 # ustar reader, sessions, the alignment job pool, results / exports / queries) and
 # vlma-server, the executable around it.
 find_package(OpenSSL REQUIRED)
-find_package(ZLIB REQUIRED)
 add_library(vlma_service
   convert.cpp
   files.cpp

@@ -21,6 +21,7 @@
 #include <climits>
 #include <thread>
 
+#include "server/http_body.h"
 #include "server/status_map.h"
 #include "server/web_assets.h"
 
@@ -184,7 +185,8 @@ void ConfigureServer(const TransportOptions& o, httplib::Server* svr) {
   const size_t max_body = o.max_request_body_bytes;
   svr->set_error_handler(httplib::Server::HandlerWithResponse(
       [max_body](const httplib::Request&, httplib::Response& res) {
-        if (!res.body.empty()) return httplib::Server::HandlerResponse::Unhandled;
+        // A body set by a handler (also one sent by a content provider) is kept.
+        if (!res.body.empty() || res.content_length_ > 0) return httplib::Server::HandlerResponse::Unhandled;
         res.set_content(
             JsonErrorBody(CodeForHttpError(res.status), HttpErrorMessage(res.status, max_body)),
             "application/json");
@@ -231,7 +233,7 @@ void ServeRest(const RestGateway& gateway, std::chrono::milliseconds poll,
   res->status = out.status;
   for (const auto& [k, v] : out.headers) res->set_header(k, v);
   if (out.stream == nullptr) {
-    res->set_content(out.body, out.content_type);
+    SetResponseBody(req, res, std::move(out.body), out.content_type);
   } else {
     SetStreamingContent(std::move(out.stream), out.content_type, poll, res);
   }

@@ -5,6 +5,8 @@
 #include <algorithm>
 #include <string>
 
+#include "server/http_body.h"
+
 namespace vlma::server {
 namespace {
 
@@ -45,7 +47,7 @@ void Serve(const httplib::Request& req, httplib::Response& res) {
     res.status = 304;
     return;
   }
-  res.set_content(asset->data.data(), asset->data.size(), std::string(asset->content_type));
+  SetResponseBody(req, &res, std::string(asset->data), std::string(asset->content_type));
 }
 
 }  // namespace

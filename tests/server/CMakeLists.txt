@@ -1,10 +1,12 @@
+find_package(ZLIB REQUIRED)
 vlma_add_test(NAME transport_test
   SOURCES
+    http_body_test.cpp
     metrics_test.cpp
     rest_gateway_test.cpp
     transport_test.cpp
     web_assets_test.cpp
-  LIBS vlma_transport PkgConfig::CPPHTTPLIB)
+  LIBS vlma_transport PkgConfig::CPPHTTPLIB ZLIB::ZLIB)
 target_compile_definitions(transport_test PRIVATE VLMA_WEB_DIR="${PROJECT_SOURCE_DIR}/web")
 vlma_add_test(NAME service_test
   SOURCES service_test.cpp

@@ -14,7 +14,9 @@ One server and one archive are shared by the cases, in order:
   compare     two observations compared: both images, the relative pose, the overlay map
   upload_job  a session folder uploaded from the page (its tar, SHA-256 and CRCs made there), aligned from the page, its job followed on
               the jobs page (watch stream) to completion; REST agrees
-  many        an asset of 50 (lidar-only) sessions: timeline, list, no errors
+  cancel      a session re-aligned from its page, the job cancelled on the jobs page
+  many        an asset of 50 (lidar-only) sessions: timeline, list, a place without images
+  errors      unknown ids and addresses, an asset without sessions: messages, nothing broken
   keyboard    the map reached with Tab, a place asked with Enter
   phone       390 px wide: no page-wide horizontal scrolling on the asset, session, jobs pages
   contrast    text/background contrast >= 4.5:1 (3:1 for large text) on every page seen
@@ -457,6 +459,24 @@ def case_errors(b, srv):
     b.check_console()
 
 
+def case_cancel(b, srv, sid):
+    """Re-align a session from its page, cancel the job from the jobs page: REST agrees, and
+    the session keeps its alignment."""
+    before = srv.rest(f"/v1/sessions/{sid}/alignment")
+    b.open(f"/sessions/{sid}")
+    b.click("#align")
+    job_id = b.wait("the new job in the address", lambda: b.js("const m = location.hash.match(/job=(\\d+)/); return m && m[1]"))
+    b.open(f"/jobs?job={job_id}")
+    b.click(f"#jobs-table button[data-cancel='{job_id}']")
+    b.wait(f"job {job_id} cancelled on the page", lambda: b.js(
+        "const r = document.querySelector(`#jobs-table tr[data-job='${arguments[0]}']`); return r && r.dataset.state === 'JOB_STATE_CANCELLED'", job_id), 600)
+    check(srv.rest(f"/v1/jobs/{job_id}")["state"] == "JOB_STATE_CANCELLED", "REST: the job is cancelled")
+    after = srv.rest(f"/v1/sessions/{sid}/alignment")
+    check(after["jobId"] == before["jobId"], "the cancelled job left the stored alignment as it was")
+    b.check_console()
+    b.shot("14-job-cancelled")
+
+
 def case_keyboard(b, asset):
     from selenium.webdriver.common.keys import Keys
     b.open(f"/assets/{asset}")
@@ -537,6 +557,7 @@ def run_cases(b, srv, ids, bridge, only=None):
         ("place+compare", lambda: case_compare(b, srv, case_place(b, srv, "bridge", ids[1]))),
         ("upload+job", lambda: (case_upload_job(b, srv, "bridge", os.path.join(bridge, "session_2")),
                                 check_asset_page(b, srv, "bridge", "03-asset-after-upload"))),
+        ("cancel", lambda: case_cancel(b, srv, ids[1])),
         ("many", lambda: (check_asset_page(b, srv, "many", "11-many"), case_lidar_only_place(b, srv, "many"))),
         ("errors", lambda: case_errors(b, srv)),
         ("keyboard", lambda: case_keyboard(b, "bridge")),
@@ -561,20 +582,30 @@ def main():
         print(f"SKIP: {sys.executable} has no selenium (Debian package python3-selenium)", flush=True)
         return 77
     os.makedirs(OUT, exist_ok=True)
-    work = tempfile.mkdtemp(prefix="vlma_web_")
+    # Developers: VLMA_WEB_WORK=DIR keeps the archive in DIR and reuses it on the next run;
+    # VLMA_WEB_CASES=a,b runs only those cases.
+    keep = os.environ.get("VLMA_WEB_WORK", "")
+    work = keep or tempfile.mkdtemp(prefix="vlma_web_")
+    only = set(filter(None, os.environ.get("VLMA_WEB_CASES", "").split(","))) or None
+    reuse = bool(keep) and os.path.exists(os.path.join(work, "archive-ready"))
     t0 = time.time()
     srv = b = None
     try:
         bridge, lidar = fixtures()
         srv = Server(os.path.join(work, "data"))
         b = Browser(srv.url, os.path.join(work, "chromium-profile"))
-        log("empty archive")
-        b.open("/")
-        check(b.js("return document.getElementById('no-assets') !== null"), "the empty archive is said so")
-        b.shot("01-empty")
-        ids = build_archive(srv, bridge, lidar, work, t0)
+        if reuse:
+            ids = [s["sessionId"] for s in list_sessions(srv, "bridge")][:2]
+        else:
+            log("empty archive")
+            b.open("/")
+            check(b.js("return document.getElementById('no-assets') !== null"), "the empty archive is said so")
+            b.shot("01-empty")
+            ids = build_archive(srv, bridge, lidar, work, t0)
+            if keep:
+                open(os.path.join(work, "archive-ready"), "w").close()
         log(f"archive ready after {time.time() - t0:.0f} s")
-        run_cases(b, srv, ids, bridge)
+        run_cases(b, srv, ids, bridge, only)
     except Exception as f:  # noqa: BLE001 - a check that failed, or the test itself
         print(f"FAIL: {f}" if isinstance(f, Failure) else f"FAIL: {traceback.format_exc()}", flush=True)
         if b:
@@ -588,7 +619,8 @@ def main():
             b.quit()
         if srv:
             srv.stop()
-        shutil.rmtree(work, ignore_errors=True)
+        if not keep:
+            shutil.rmtree(work, ignore_errors=True)
     log(f"passed in {time.time() - t0:.0f} s; screenshots in {OUT}")
     return 0
 

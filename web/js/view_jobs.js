@@ -2,7 +2,7 @@
 // the watch stream, the list refreshed while any job is active; cancel.
 import { describeError, get, post, query } from './api.js';
 import { followJob } from './jobs.js';
-import { errorBox, fmtDateTime, fmtDuration, fmtNumber, h, jobBadge, jobFinished, progressBar } from './ui.js';
+import { errorBox, fmtDateTime, fmtDuration, fmtNumber, h, jobBadge, jobFinished, mapLimit, progressBar } from './ui.js';
 
 export const name = 'jobs';
 
@@ -29,6 +29,20 @@ export async function render(main, where, { signal }) {
 
   let jobs = new Map();
   let following = null;  // job id followed over the stream
+  const names = new Map();  // session id -> Session (its name and asset), fetched once
+  const sessionCell = (id) => {
+    const s = names.get(String(id));
+    return s ? [h('a', { href: `#/sessions/${id}` }, s.name), h('div', { class: 'muted small' }, s.asset)]
+      : h('a', { href: `#/sessions/${id}` }, `session ${id}`);
+  };
+  const fetchNames = async () => {
+    const missing = [...new Set([...jobs.values()].map((j) => String(j.sessionId)))].filter((id) => !names.has(id));
+    if (!missing.length) return;
+    await mapLimit(missing, 2, async (id) => {
+      try { names.set(id, await get(`/v1/sessions/${id}`, { signal })); } catch (e) { names.set(id, null); }
+    });
+    draw();
+  };
   const draw = () => {
     const rows = [...jobs.values()].sort((a, b) => Number(b.jobId) - Number(a.jobId)).filter((j) =>
       filter.value === '' || (filter.value === 'active') === !jobFinished(j.state));
@@ -36,7 +50,7 @@ export async function render(main, where, { signal }) {
       const active = !jobFinished(j.state);
       return h('tr', { dataset: { job: j.jobId, state: j.state }, class: String(j.jobId) === focus ? 'focus' : '' },
         h('td', null, `#${j.jobId}`),
-        h('td', null, h('a', { href: `#/sessions/${j.sessionId}` }, `session ${j.sessionId}`)),
+        h('td', null, sessionCell(j.sessionId)),
         h('td', null, j.method || 'vlma'),
         h('td', null, jobBadge(j.state)),
         h('td', { class: 'progress-cell' }, progressBar(j.percent, `job ${j.jobId} progress`),
@@ -64,6 +78,7 @@ export async function render(main, where, { signal }) {
     if (following && jobs.has(following)) next.set(following, jobs.get(following));  // the stream is fresher
     jobs = next;
     draw();
+    fetchNames();
     const live = [...jobs.values()].find((j) => String(j.jobId) === focus && !jobFinished(j.state)) ||
       [...jobs.values()].filter((j) => j.state === 'JOB_STATE_RUNNING').pop();
     if (live && !following) follow(String(live.jobId));
