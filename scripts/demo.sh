@@ -21,7 +21,8 @@ echo "== simulating 3 visits of the bridge scene (${DURATION} s each; visit k ov
 
 echo
 echo "== starting vlma-server (archive in $OUT/data, loopback, ephemeral ports)"
-"$BIN/vlma-server" --data-dir "$OUT/data" --grpc 127.0.0.1:0 --http 127.0.0.1:0 > "$OUT/server.log" 2>&1 &
+# --insecure-no-auth (refused beyond loopback): the vlma CLI of this demo sends no token.
+"$BIN/vlma-server" --data-dir "$OUT/data" --grpc 127.0.0.1:0 --http 127.0.0.1:0 --insecure-no-auth > "$OUT/server.log" 2>&1 &
 SERVER_PID=$!
 trap 'kill $SERVER_PID 2>/dev/null || true; wait $SERVER_PID 2>/dev/null || true' EXIT
 for _ in $(seq 100); do
@@ -96,4 +97,5 @@ else
   echo "(no screenshot of the asset page: see the message above)"
 fi
 echo "The server stops with this script; to browse the demo archive again:"
-echo "  $BIN/vlma-server --data-dir $OUT/data --http 127.0.0.1:8080   # then open http://127.0.0.1:8080/"
+echo "  $BIN/vlma-server token create --data-dir $OUT/data --role reader --name me   # prints a token"
+echo "  $BIN/vlma-server --data-dir $OUT/data --http 127.0.0.1:8080   # then open http://127.0.0.1:8080/ and sign in with it"

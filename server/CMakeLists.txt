@@ -1,3 +1,4 @@
+find_package(OpenSSL REQUIRED)
 # vlma_transport: the gRPC server set-up, the generic REST gateway over the HTTP server
 # (cpp-httplib), /healthz, /metrics, the metrics registry and the embedded web page. The
 # service logic (engine, storage) lives in other targets and is handed in as a grpc::Service.
@@ -22,6 +23,8 @@ add_custom_command(OUTPUT ${VLMA_WEB_CPP}
 find_package(ZLIB REQUIRED)
 add_library(vlma_transport
   http_body.cpp
+  http_policy.cpp
+  http_server.cpp
   metrics.cpp
   status_map.cpp
   rest_fields.cpp
@@ -32,9 +35,11 @@ add_library(vlma_transport
   web_assets.cpp
   ${VLMA_WEB_CPP})
 target_include_directories(vlma_transport PUBLIC ${PROJECT_SOURCE_DIR})
+# httplib is PUBLIC: transport.h hands an httplib::Server to route hooks, and its class
+# layout depends on the Cflags.
 target_link_libraries(vlma_transport
-  PUBLIC vlma_core vlma_proto gRPC::grpc++
-  PRIVATE gRPC::grpc++_reflection PkgConfig::CPPHTTPLIB ZLIB::ZLIB)
+  PUBLIC vlma_core vlma_proto gRPC::grpc++ PkgConfig::CPPHTTPLIB
+  PRIVATE gRPC::grpc++_reflection OpenSSL::SSL OpenSSL::Crypto ZLIB::ZLIB)
 
 # vlma_ingest: engine glue of the archive (session -> archive rows, archive -> engine
 # inputs, alignment against every placed session of an asset). No gRPC here.
@@ -51,12 +56,14 @@ target_link_libraries(vlma_ingest
 # vlma-server, the executable around it.
 find_package(OpenSSL REQUIRED)
 add_library(vlma_service
+  auth.cpp
   convert.cpp
   files.cpp
   jobs.cpp
   map_tiles.cpp
   queries.cpp
   service.cpp
+  service_access.cpp
   service_web.cpp
   tar.cpp
   uploads.cpp)
@@ -68,3 +75,6 @@ target_link_libraries(vlma_service
 
 add_executable(vlma-server main.cpp)
 target_link_libraries(vlma-server PRIVATE vlma_service)
+# CLI11 (libcli11-dev) is header-only.
+find_path(VLMA_CLI11_INCLUDE CLI/CLI.hpp REQUIRED)
+target_include_directories(vlma-server SYSTEM PRIVATE ${VLMA_CLI11_INCLUDE})

@@ -33,6 +33,11 @@ namespace vlma::server {
 /// which has none stored). NOT_FOUND when the session has no alignment yet.
 Result<v1::Alignment> BuildAlignment(Archive& archive, std::int64_t session_id);
 
+/// The session id of an export frame "session:<id>" (decimal, 1..2^63-1); 0 for "asset",
+/// "session" and "". INVALID_ARGUMENT naming the frame otherwise (unknown names, ids that
+/// are not numbers or out of range).
+Result<std::int64_t> FrameSessionId(const std::string& frame);
+
 Result<v1::ExportTrajectoryResponse> ExportTrajectory(Archive& archive, const v1::ExportTrajectoryRequest& request);
 
 /// Every scan of `session` placed with T_frame_lidar(stamp, T_world_lidar) (stamps clamped

@@ -2,6 +2,7 @@ find_package(ZLIB REQUIRED)
 vlma_add_test(NAME transport_test
   SOURCES
     http_body_test.cpp
+    hardening_test.cpp
     metrics_test.cpp
     rest_gateway_test.cpp
     transport_test.cpp
@@ -14,3 +15,6 @@ vlma_add_test(NAME service_test
 vlma_add_test(NAME map_tiles_test
   SOURCES map_tiles_test.cpp
   LIBS vlma_service vlma_storage vlma_align vlma_io vlma_core)
+vlma_add_test(NAME access_test
+  SOURCES access_test.cpp
+  LIBS vlma_service vlma_sim vlma_transport vlma_align vlma_io vlma_core PkgConfig::CPPHTTPLIB)

@@ -4,7 +4,9 @@ through python3-selenium, against a real vlma-server with a small archive made h
 
   browser_test.py BIN_DIR OUT_DIR
 
-One server and one archive are shared by the cases, in order:
+One server (authentication on, tokens made by `vlma-server token create`) and one archive
+are shared by the cases, in order:
+  sign-in     no token: the 401 said, the sign-in dialog; signed in with an uploader token
   empty       the page on an empty archive
   assets      the assets table against the REST answers (counts, first/last dates, states)
   asset       the asset page: map points and every placed session's trajectory drawn, the
@@ -15,6 +17,7 @@ One server and one archive are shared by the cases, in order:
   upload_job  a session folder uploaded from the page (its tar, SHA-256 and CRCs made there), aligned from the page, its job followed on
               the jobs page (watch stream) to completion; REST agrees
   cancel      a session re-aligned from its page, the job cancelled on the jobs page
+  reader      a reader token: no upload / align / cancel controls; a call made anyway: the 403 sentence
   many        an asset of 50 (lidar-only) sessions: timeline, list, a place without images
   errors      unknown ids and addresses, an asset without sessions: messages, nothing broken
   keyboard    the map reached with Tab, a place asked with Enter
@@ -24,8 +27,10 @@ Every case fails on any JavaScript console error or failed request the page logs
 Screenshots go to OUT_DIR (build/web-screenshots/). Exit 0 pass, 1 fail, 77 skip.
 """
 
+import base64
 import concurrent.futures
 import hashlib
+import io
 import json
 import os
 import re
@@ -33,16 +38,17 @@ import shutil
 import signal
 import subprocess
 import sys
+import tarfile
 import tempfile
 import time
 import traceback
 import urllib.error
 import urllib.request
+import zlib
 
 BIN = os.path.abspath(sys.argv[1] if len(sys.argv) > 1 else "build/bin")
 OUT = os.path.abspath(sys.argv[2] if len(sys.argv) > 2 else "build/web-screenshots")
 CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
-TOKEN = os.environ.get("VLMA_TEST_TOKEN", "")
 
 
 class Failure(Exception):
@@ -79,38 +85,79 @@ def simulated(name, *args):
 
 
 class Server:
-    """vlma-server on ephemeral loopback ports with its own data directory."""
+    """vlma-server on ephemeral loopback ports with its own data directory, authentication on
+    (the default) and no --allowed-origin: the page's requests are same-origin. Tokens of each
+    role are made first with `vlma-server token create` (the secret is its last stdout line)."""
+
+    ROLES = ("admin", "uploader", "reader")
 
     def __init__(self, data_dir):
+        os.makedirs(data_dir, exist_ok=True)
+        self.tokens = {role: self.make_token(data_dir, role, f"web-{role}-{os.getpid()}") for role in self.ROLES}
         self.proc = subprocess.Popen([f"{BIN}/vlma-server", "--data-dir", data_dir, "--grpc", "127.0.0.1:0",
                                       "--http", "127.0.0.1:0"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         line = self.proc.stdout.readline()
-        m = re.search(r"grpc=(\S+) http=(\S+)", line)
+        while line and not re.search(r"listening grpc=\S+ http=\S+", line):  # warnings come first
+            line = self.proc.stdout.readline()
+        m = re.search(r"listening grpc=(\S+) http=(\S+)", line)
         check(m is not None, f"vlma-server did not start: {line}{self.proc.stdout.read() if self.proc.poll() is not None else ''}")
         self.grpc, self.http = m.group(1), m.group(2)
         self.url = f"http://{self.http}"
+        # The server's log is drained so that it never blocks on a full pipe.
+        import threading
+        threading.Thread(target=lambda: [None for _ in self.proc.stdout], daemon=True).start()
 
-    def rest(self, path, body=None, method=None):
+    @staticmethod
+    def make_token(data_dir, role, name):
+        r = subprocess.run([f"{BIN}/vlma-server", "token", "create", "--data-dir", data_dir, "--role", role, "--name", name],
+                           capture_output=True, text=True, timeout=60)
+        check(r.returncode == 0, f"vlma-server token create --role {role}: exit {r.returncode}: {r.stderr[-1000:]}")
+        lines = r.stdout.strip().splitlines()
+        check(lines and lines[-1].startswith("vlma_"), f"token create printed no secret: {r.stdout!r}")
+        return lines[-1]
+
+    def request(self, path, body=None, method=None, token="admin"):
+        """(HTTP status, parsed JSON reply) of one REST call as `token`'s role (None: no token)."""
         req = urllib.request.Request(self.url + path, method=method or ("POST" if body is not None else "GET"),
                                      data=None if body is None else json.dumps(body).encode())
-        req.add_header("Content-Type", "application/json")
-        if TOKEN:
-            req.add_header("Authorization", f"Bearer {TOKEN}")
+        if body is not None:
+            req.add_header("Content-Type", "application/json")
+        if token:
+            req.add_header("Authorization", f"Bearer {self.tokens[token]}")
         try:
             with urllib.request.urlopen(req, timeout=300) as r:
-                return json.loads(r.read() or b"{}")
+                return r.status, json.loads(r.read() or b"{}")
         except urllib.error.HTTPError as e:
-            raise Failure(f"REST {path}: HTTP {e.code} {e.read()[:500]}")
+            text = e.read()
+            try:
+                return e.code, json.loads(text)
+            except ValueError:
+                return e.code, {"message": text[:500].decode(errors="replace")}
 
-    def cli(self, *args):
-        env = dict(os.environ, VLMA_TOKEN=TOKEN) if TOKEN else None
-        r = subprocess.run([f"{BIN}/vlma", "--server", self.grpc, *args], capture_output=True, text=True, timeout=900, env=env)
-        check(r.returncode == 0, f"vlma {' '.join(args)}: exit {r.returncode}\n{r.stdout[-2000:]}\n{r.stderr[-2000:]}")
-        return r.stdout
+    def rest(self, path, body=None, method=None, token="admin"):
+        code, reply = self.request(path, body, method, token)
+        if code != 200:
+            raise Failure(f"REST {path}: HTTP {code} {reply}")
+        return reply
 
-    def upload(self, session_dir, asset, name):
-        out = self.cli("--json", "upload", session_dir, "--asset", asset, "--name", name)
-        return int(re.search(r'"sessionId":\s*"?(\d+)', out).group(1))
+    def upload(self, session_dir, asset, name, chunk=1 << 20):
+        """The session folder as a ustar, uploaded with the REST calls every client makes
+        (BeginUpload, UploadChunk with CRC-32, CommitUpload); returns the session id."""
+        buf = io.BytesIO()
+        with tarfile.open(fileobj=buf, mode="w", format=tarfile.USTAR_FORMAT) as t:
+            for root, dirs, files in os.walk(session_dir):
+                dirs.sort()
+                for f in sorted(files):
+                    full = os.path.join(root, f)
+                    t.add(full, arcname=os.path.relpath(full, session_dir), recursive=False)
+        data = buf.getvalue()
+        up = self.rest("/v1/uploads", {"asset": asset, "sessionName": name, "totalBytes": str(len(data)),
+                                       "sha256": hashlib.sha256(data).hexdigest()})
+        for offset in range(0, len(data), chunk):
+            piece = data[offset:offset + chunk]
+            self.rest(f"/v1/uploads/{up['uploadId']}/chunks",
+                      {"offset": str(offset), "data": base64.b64encode(piece).decode(), "crc32": zlib.crc32(piece)})
+        return int(self.rest(f"/v1/uploads/{up['uploadId']}:commit", {})["sessionId"])
 
     def stop(self):
         if self.proc.poll() is None:
@@ -153,9 +200,22 @@ class Browser:
         self.base = base_url
         self.shots = []
         self.viewport(1280, 800)
-        if TOKEN:  # the tab's token, as the sign-in dialog stores it
-            self.d.get(self.base + "/web/icon.svg")
-            self.d.execute_script("sessionStorage.setItem('vlma.token', arguments[0])", TOKEN)
+
+    def sign_in(self, token):
+        """Signs in with the page's dialog (signing out first); the view then reloads."""
+        from selenium.webdriver.common.by import By
+        if self.js("return document.getElementById('signout') !== null"):
+            self.click("#signout")
+        if not self.js("return document.getElementById('signin').open"):
+            self.click("#signin-open")
+        field = self.d.find_element(By.ID, "signin-token")
+        field.clear()
+        field.send_keys(token)
+        self.js("const m = document.getElementById('main'); if (m) m.removeAttribute('data-ready')")
+        self.click("#signin-submit")
+        check(self.js("return sessionStorage.getItem('vlma.token')") == token, "the token is kept in the tab's sessionStorage")
+        check(self.js("return localStorage.length") == 0, "nothing is kept beyond the tab (localStorage is empty)")
+        return self.wait_ready()
 
     def viewport(self, width, height, mobile=False):
         self.d.execute_cdp_cmd("Emulation.setDeviceMetricsOverride",
@@ -459,6 +519,53 @@ def case_errors(b, srv):
     b.check_console()
 
 
+def case_sign_in(b, srv):
+    """A tab without a token: the server answers 401, the page says so and opens the sign-in
+    dialog; signed in with the uploader token, the page loads."""
+    st = b.open("/", expect_error=True)
+    check(st[0] == "error" and "sign in" in st[2].lower(), f"without a token the page asks to sign in: {st[2]}")
+    b.wait("the sign-in dialog", lambda: b.js("return document.getElementById('signin').open"))
+    why = text(b, "#signin-why")
+    check("sign in" in why.lower() and "token" in why.lower(), f"the dialog says why: {why}")
+    errors = b.check_console(allowed=r"/v1/.* 401")
+    check(errors, "the page's request without a token was refused (401)")
+    b.shot("00-sign-in")
+    b.sign_in(srv.tokens["uploader"])
+    b.wait("the signed-in name", lambda: "(uploader)" in (text(b, "#signed-in") or ""))
+    b.check_console()
+
+
+def case_reader(b, srv, asset, sid):
+    """A reader token: no upload, align or cancel controls; a call made anyway gets the
+    server's 403 as a sentence and the offer to sign in with another token."""
+    b.sign_in(srv.tokens["reader"])
+    b.wait("the signed-in name", lambda: "(reader)" in (text(b, "#signed-in") or ""))
+    b.open(f"/assets/{asset}")
+    b.wait_map("map")
+    check(b.js("return document.getElementById('upload-folder') === null && document.getElementById('upload-not-allowed') !== null"),
+          "a reader sees no upload form, and why")
+    check("reader" in text(b, "#upload-not-allowed"), f"the note names the role: {text(b, '#upload-not-allowed')}")
+    b.shot("15-reader-asset")
+    b.open(f"/sessions/{sid}")
+    check(b.js("return document.getElementById('align') === null && document.getElementById('align-not-allowed') !== null"),
+          "a reader sees no align button, and why")
+    check(b.js("return document.querySelector('#session-jobs button') === null"), "a reader sees no cancel button on the session page")
+    b.open("/jobs")
+    check(b.js("return document.querySelector('#jobs-table button[data-cancel]') === null && document.getElementById('cancel-not-allowed') !== null"),
+          "a reader sees no cancel buttons on the jobs page, and why")
+    msg = b.d.execute_async_script("""const [sid, done] = arguments;
+      import('/web/js/api.js').then(async (api) => {
+        try { await api.post(`/v1/sessions/${sid}:align`, {}); done('the server let a reader align'); }
+        catch (e) { done(api.describeError(e)); } });""", sid)
+    check("not allowed" in msg and "role" in msg, f"a reader's align is refused with a sentence: {msg}")
+    b.wait("the offer to sign in with another token", lambda: b.js("return document.getElementById('signin').open"))
+    check(text(b, "#signin-why") == msg, f"the dialog shows the refusal: {text(b, '#signin-why')}")
+    b.check_console(allowed=r":align .*403")
+    b.shot("16-reader-refused")
+    b.click("#signin-cancel")
+    b.sign_in(srv.tokens["uploader"])
+
+
 def case_cancel(b, srv, sid):
     """Re-align a session from its page, cancel the job from the jobs page: REST agrees, and
     the session keeps its alignment."""
@@ -530,12 +637,12 @@ def fixtures():
 def build_archive(srv, bridge, lidar, work, t0):
     """Asset 'bridge': visit-0 (root), visit-1 (aligned by the CLI); asset 'many': 50 lidar-only
     sessions (the first is the root). Returns the bridge's session ids."""
-    srv.cli("create-asset", "bridge", "--display-name", "Bridge B-11", "--description", "Simulated inspections of a bridge (vlma-sim)")
-    srv.cli("create-asset", "empty-asset")
+    srv.rest("/v1/assets", {"name": "bridge", "displayName": "Bridge B-11", "description": "Simulated inspections of a bridge (vlma-sim)"})
+    srv.rest("/v1/assets", {"name": "empty-asset"})
     ids = [srv.upload(os.path.join(bridge, f"session_{k}"), "bridge", f"visit-{k}") for k in (0, 1)]
-    srv.cli("align", str(ids[1]), "--no-wait")
+    srv.rest(f"/v1/sessions/{ids[1]}:align", {})
     log(f"uploaded and queued the alignment after {time.time() - t0:.0f} s")
-    srv.cli("create-asset", "many", "--display-name", "Fifty visits")
+    srv.rest("/v1/assets", {"name": "many", "displayName": "Fifty visits"})
     copies = many_sessions(os.path.join(lidar, "session_0"), 50, work)
     srv.upload(copies[0], "many", "m00")  # the root, first
     with concurrent.futures.ThreadPoolExecutor(3) as pool:
@@ -558,6 +665,7 @@ def run_cases(b, srv, ids, bridge, only=None):
         ("upload+job", lambda: (case_upload_job(b, srv, "bridge", os.path.join(bridge, "session_2")),
                                 check_asset_page(b, srv, "bridge", "03-asset-after-upload"))),
         ("cancel", lambda: case_cancel(b, srv, ids[1])),
+        ("reader", lambda: case_reader(b, srv, "bridge", ids[1])),
         ("many", lambda: (check_asset_page(b, srv, "many", "11-many"), case_lidar_only_place(b, srv, "many"))),
         ("errors", lambda: case_errors(b, srv)),
         ("keyboard", lambda: case_keyboard(b, "bridge")),
@@ -594,6 +702,7 @@ def main():
         bridge, lidar = fixtures()
         srv = Server(os.path.join(work, "data"))
         b = Browser(srv.url, os.path.join(work, "chromium-profile"))
+        case_sign_in(b, srv)
         if reuse:
             ids = [s["sessionId"] for s in list_sessions(srv, "bridge")][:2]
         else:

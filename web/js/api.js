@@ -173,6 +173,33 @@ export function serverInfo() {
 
 window.addEventListener('vlma-token', () => { infoPromise = null; });
 
+const ROLES = ['TOKEN_ROLE_READER', 'TOKEN_ROLE_UPLOADER', 'TOKEN_ROLE_ADMIN'];
+
+/// Who this tab is to the server (GetServerInfo's caller: {authenticated, tokenName, role,
+/// assets}), or null when the server does not say (then the server's 403 decides).
+export async function caller() {
+  const info = await serverInfo();
+  return info.caller || null;
+}
+
+/// True when `who` (from caller()) has at least `role` ('uploader' or 'admin'). Unknown
+/// callers are allowed: the control stays and the server's answer is shown.
+export function allows(who, role) {
+  if (!who || !who.role) return true;
+  return ROLES.indexOf(who.role) >= ROLES.indexOf(`TOKEN_ROLE_${role.toUpperCase()}`);
+}
+
+/// "reader", "uploader", "admin".
+export function roleName(who) {
+  return who && who.role ? who.role.replace('TOKEN_ROLE_', '').toLowerCase() : '';
+}
+
+/// A paragraph saying what the caller's token cannot do here and how to do it.
+export function notAllowedText(who, what, role) {
+  const name = who && who.tokenName ? `"${who.tokenName}" ` : '';
+  return `Your token ${name}is a ${roleName(who)} token: it cannot ${what}. Sign in with an ${role} token to do that.`;
+}
+
 /// True when the server has the RPC (by name, e.g. "ListChanges").
 export async function hasRpc(name) {
   const info = await serverInfo();

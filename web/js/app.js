@@ -1,5 +1,5 @@
 // The vlma archive page: a hash router over the views, sign-in, notices.
-import { describeError, getToken, serverInfo, setToken } from './api.js';
+import { caller, describeError, getToken, roleName, serverInfo, setToken } from './api.js';
 import { clear, errorBox, h } from './ui.js';
 import * as assets from './view_assets.js';
 import * as asset from './view_asset.js';
@@ -92,8 +92,12 @@ const dialog = document.getElementById('signin');
 function renderAuth() {
   const box = clear(document.getElementById('auth'));
   if (getToken()) {
-    box.append(h('span', { class: 'muted small' }, 'Signed in'), ' ',
+    const who = h('span', { class: 'muted small', id: 'signed-in' }, 'Signed in');
+    box.append(who, ' ',
       h('button', { type: 'button', class: 'secondary small', id: 'signout', onclick: () => { setToken(''); route(); } }, 'Sign out'));
+    caller().then((c) => {
+      if (c && c.tokenName) who.textContent = `${c.tokenName} (${roleName(c)})`;
+    }, () => {});
   } else {
     box.append(h('button', { type: 'button', class: 'secondary small', id: 'signin-open', onclick: () => openSignIn('') }, 'Sign in'));
   }

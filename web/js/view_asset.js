@@ -1,6 +1,6 @@
 // Asset: the top-down map (points from every placed session, trajectories by capture date,
 // toggles), the session timeline with state and alignment quality, click-a-place, uploads.
-import { describeError, get, getAll, post, query } from './api.js';
+import { allows, caller, describeError, get, getAll, notAllowedText, post, query } from './api.js';
 import { MapView } from './map.js';
 import { renderPlace } from './place.js';
 import { sessionEntries, tarBlob, uploadTar } from './upload.js';
@@ -17,9 +17,10 @@ const MAX_TRAJECTORY_VERTICES = 3000;
 export async function render(main, where, { signal }) {
   const assetName = where.parts[1];
   const enc = encodeURIComponent(assetName);
-  const [asset, sessions] = await Promise.all([
+  const [asset, sessions, who] = await Promise.all([
     get(`/v1/assets/${enc}`, { signal }),
     getAll(`/v1/assets/${enc}/sessions`, 'sessions', { signal }),
+    caller().catch(() => null),
   ]);
   document.title = `${asset.displayName || asset.name} · vlma`;
   const colors = sessionColors(sessions);
@@ -57,7 +58,9 @@ export async function render(main, where, { signal }) {
               h('button', { type: 'button', class: 'secondary small', id: 'hide-all', onclick: () => setAll(false) }, 'Hide all'))),
           sessions.length ? sessionList : h('p', { class: 'empty', id: 'no-sessions' }, 'No sessions yet. Upload one below or with ', h('code', null, `vlma upload DIR --asset ${asset.name}`), '.')),
         placePanel,
-        uploadPanel(asset.name))),
+        allows(who, 'uploader') ? uploadPanel(asset.name)
+          : h('section', { class: 'panel', id: 'upload-not-allowed', 'aria-labelledby': 'upload-title' },
+            h('h2', { id: 'upload-title' }, 'Upload a session'), h('p', { class: 'muted' }, notAllowedText(who, 'upload sessions', 'uploader'))))),
     h('section', { class: 'panel', 'aria-labelledby': 'timeline-title' }, h('h2', { id: 'timeline-title' }, 'Timeline'), timeline));
 
   // ---- sessions: list with toggles, timeline

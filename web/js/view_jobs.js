@@ -1,6 +1,6 @@
 // Jobs: queued, running and finished alignment jobs; the running one followed live over
 // the watch stream, the list refreshed while any job is active; cancel.
-import { describeError, get, post, query } from './api.js';
+import { allows, caller, describeError, get, notAllowedText, post, query } from './api.js';
 import { followJob } from './jobs.js';
 import { errorBox, fmtDateTime, fmtDuration, fmtNumber, h, jobBadge, jobFinished, mapLimit, progressBar } from './ui.js';
 
@@ -27,6 +27,9 @@ export async function render(main, where, { signal }) {
       h('thead', null, h('tr', null, ['Job', 'Session', 'Method', 'State', 'Progress', 'Created', 'Ran for', 'Message', ''].map((t) => h('th', { scope: 'col' }, t)))),
       body)));
 
+  const who = await caller().catch(() => null);
+  const mayCancel = allows(who, 'uploader');
+  if (!mayCancel) status.replaceChildren(h('p', { class: 'muted', id: 'cancel-not-allowed' }, notAllowedText(who, 'cancel jobs', 'uploader')));
   let jobs = new Map();
   let following = null;  // job id followed over the stream
   const names = new Map();  // session id -> Session (its name and asset), fetched once
@@ -58,7 +61,7 @@ export async function render(main, where, { signal }) {
         h('td', { class: 'small' }, fmtDateTime(j.createTime)),
         h('td', { class: 'small' }, elapsed(j)),
         h('td', { class: 'small msg' }, j.message || ''),
-        h('td', null, active ? h('button', { type: 'button', class: 'secondary small', dataset: { cancel: j.jobId }, onclick: () => cancel(j) }, 'Cancel') : null));
+        h('td', null, active && mayCancel ? h('button', { type: 'button', class: 'secondary small', dataset: { cancel: j.jobId }, onclick: () => cancel(j) }, 'Cancel') : null));
     }));
     if (!rows.length) body.append(h('tr', null, h('td', { colspan: 9, class: 'muted', id: 'no-jobs' }, jobs.size ? 'No job in this state.' : 'No alignment job has run yet. Start one from a session\'s page.')));
   };

@@ -1,6 +1,8 @@
 // Session: metadata, the alignment report (stages, matches, relative poses, spline span,
 // uncertainty where the server reports it), downloads, and its jobs with live progress.
-import { decodeBase64, describeError, fillPath, get, getAll, hasRpc, post, query, routeOf, stream } from './api.js';
+import {
+  allows, caller, decodeBase64, describeError, fillPath, get, getAll, hasRpc, notAllowedText, post, query, routeOf, stream,
+} from './api.js';
 import { followJob } from './jobs.js';
 import { MapView } from './map.js';
 import {
@@ -12,16 +14,18 @@ export const name = 'session';
 
 const METHODS = [['vlma', 'vlma (visual + lidar, non-rigid)'], ['vlma-rigid', 'vlma-rigid'], ['vma', 'vma (visual only)'], ['lma', 'lma (lidar only)'], ['gicp', 'gicp (whole-map)']];
 
-export async function render(main, where, ctx) {
+export async function render(main, where, context) {
   const id = where.parts[1];
-  const { signal } = ctx;
+  const { signal } = context;
   const s = await get(`/v1/sessions/${encodeURIComponent(id)}`, { signal });
   document.title = `${s.name} · ${s.asset} · vlma`;
   const hasAlignment = ['SESSION_STATE_ROOT', 'SESSION_STATE_ALIGNED', 'SESSION_STATE_NO_OVERLAP'].includes(s.state);
-  const [alignment, jobs] = await Promise.all([
+  const [alignment, jobs, who] = await Promise.all([
     hasAlignment ? get(`/v1/sessions/${s.sessionId}/alignment`, { signal }) : null,
     getAll(`/v1/jobs${query({ sessionId: s.sessionId })}`, 'jobs', { signal }),
+    caller().catch(() => null),
   ]);
+  const ctx = { ...context, who };
   const duration = nsToS(Number(s.endNs) - Number(s.startNs));
   const metadata = Object.entries(s.metadata || {}).sort();
   add(main,
@@ -62,6 +66,7 @@ function alignForm(s, main, ctx) {
   if (s.state === 'SESSION_STATE_ROOT') {
     return h('p', { class: 'muted' }, 'This is the root session: it defines the asset frame, so it is not aligned.');
   }
+  if (!allows(ctx.who, 'uploader')) return h('p', { class: 'muted', id: 'align-not-allowed' }, notAllowedText(ctx.who, 'align sessions', 'uploader'));
   button.addEventListener('click', async () => {
     button.disabled = true;
     status.replaceChildren(h('span', { class: 'small' }, 'Queueing…'));
@@ -158,7 +163,7 @@ function downloads(s) {
 // ---- jobs of the session, the live one followed
 
 function jobRow(job, onCancel) {
-  const cancellable = job.state === 'JOB_STATE_QUEUED' || job.state === 'JOB_STATE_RUNNING';
+  const cancellable = onCancel && (job.state === 'JOB_STATE_QUEUED' || job.state === 'JOB_STATE_RUNNING');
   return h('tr', { dataset: { job: job.jobId, state: job.state } },
     h('td', null, h('a', { href: `#/jobs${query({ job: job.jobId })}` }, `#${job.jobId}`)),
     h('td', null, job.method || 'vlma'),
@@ -174,7 +179,7 @@ function jobsPanel(jobs, focusJob, ctx) {
   const status = h('div', { 'aria-live': 'polite' });
   const byId = new Map(jobs.map((j) => [String(j.jobId), j]));
   const redraw = () => {
-    body.replaceChildren(...[...byId.values()].sort((a, b) => Number(b.jobId) - Number(a.jobId)).map((j) => jobRow(j, cancel)));
+    body.replaceChildren(...[...byId.values()].sort((a, b) => Number(b.jobId) - Number(a.jobId)).map((j) => jobRow(j, allows(ctx.who, 'uploader') ? cancel : null)));
   };
   async function cancel(job) {
     try {
