@@ -205,7 +205,9 @@ class Browser:
         """Signs in with the page's dialog (signing out first); the view then reloads."""
         from selenium.webdriver.common.by import By
         if self.js("return document.getElementById('signout') !== null"):
-            self.click("#signout")
+            self.click("#signout")  # the view reloads without a token: its 401 opens the dialog
+            self.wait("the sign-in dialog after signing out", lambda: self.js("return document.getElementById('signin').open"))
+            self.check_console(allowed=r"/v1/.* 401")
         if not self.js("return document.getElementById('signin').open"):
             self.click("#signin-open")
         field = self.d.find_element(By.ID, "signin-token")
@@ -458,6 +460,7 @@ def case_upload_job(b, srv, asset, session_dir):
     from selenium.webdriver.common.by import By
     # The session folder itself: the page builds the ustar, its SHA-256 and the chunks' CRC-32.
     b.d.find_element(By.ID, "upload-folder").send_keys(session_dir)
+    b.wait("the name guessed from the folder", lambda: b.js("return document.getElementById('upload-name').value") == "session_2")
     name = b.d.find_element(By.ID, "upload-name")
     name.clear()
     name.send_keys("visit-2")
