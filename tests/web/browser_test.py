@@ -217,7 +217,8 @@ class Browser:
         self.click("#signin-submit")
         check(self.js("return sessionStorage.getItem('vlma.token')") == token, "the token is kept in the tab's sessionStorage")
         check(self.js("return localStorage.length") == 0, "nothing is kept beyond the tab (localStorage is empty)")
-        return self.wait_ready()
+        # The signed-out view's other requests may still have been refused (401) meanwhile.
+        return self.wait_ready(allowed=r"/v1/.* 401")
 
     def viewport(self, width, height, mobile=False):
         self.d.execute_cdp_cmd("Emulation.setDeviceMetricsOverride",
@@ -245,7 +246,7 @@ class Browser:
             time.sleep(0.2)
         raise Failure(f"timed out waiting for {what}")
 
-    def wait_ready(self, view=None, expect_error=False):
+    def wait_ready(self, view=None, expect_error=False, allowed=None):
         def ready():
             st = self.js("const m = document.getElementById('main'); return m ? [m.dataset.ready, m.dataset.view, m.innerText.slice(0, 300)] : null")
             return st if st and st[0] in ("true", "error") and (view is None or st[1] == view) else None
@@ -253,7 +254,7 @@ class Browser:
         if expect_error:
             return st
         check(st[0] == "true", f"the page shows an error: {st[2]}")
-        self.check_console()
+        self.check_console(allowed)
         widths = self.js("const e = document.documentElement; return [e.scrollWidth, e.clientWidth]")
         check(widths[0] <= widths[1], f"the {st[1]} page is {widths[0]} px wide in a {widths[1]} px window (horizontal scrolling)")
         return st
