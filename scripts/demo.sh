@@ -21,7 +21,8 @@ echo "== simulating 3 visits of the bridge scene (${DURATION} s each; visit k ov
 
 echo
 echo "== starting vlma-server (archive in $OUT/data, loopback, ephemeral ports)"
-"$BIN/vlma-server" --data-dir "$OUT/data" --grpc 127.0.0.1:0 --http 127.0.0.1:0 > "$OUT/server.log" 2>&1 &
+# --insecure-no-auth (refused beyond loopback): the vlma CLI of this demo sends no token.
+"$BIN/vlma-server" --data-dir "$OUT/data" --grpc 127.0.0.1:0 --http 127.0.0.1:0 --insecure-no-auth > "$OUT/server.log" 2>&1 &
 SERVER_PID=$!
 trap 'kill $SERVER_PID 2>/dev/null || true; wait $SERVER_PID 2>/dev/null || true' EXIT
 for _ in $(seq 100); do
@@ -37,7 +38,8 @@ VLMA="$BIN/vlma"
 
 echo
 echo "== uploading the visits to asset 'bridge'"
-"$VLMA" create-asset bridge
+"$VLMA" create-asset bridge --display-name "Creek bridge (simulated)" \
+  --description "Three inspection visits of a simulated bridge, each overlapping the previous one"
 IDS=()
 for k in 0 1 2; do
   json=$("$VLMA" --json upload "$OUT/sim/session_$k" --asset bridge --name "visit-$k")
@@ -86,3 +88,14 @@ echo "REST history: $OUT/history.json ($(wc -c < "$OUT/history.json") bytes)"
 "$VLMA" plot --out "$OUT/asset.png" --title "asset 'bridge': 3 visits in the asset frame" \
   "visit-0 (root)=$OUT/visit-0.asset.tum" "visit-1=$OUT/visit-1.asset.tum" "visit-2=$OUT/visit-2.asset.tum"
 echo "archive: $(du -sh "$OUT/data" | cut -f1) in $OUT/data"
+
+echo
+echo "== the archive in a browser: http://$HTTP/ (the asset: http://$HTTP/#/assets/bridge)"
+if /usr/bin/python3 scripts/page_screenshot.py "http://$HTTP/#/assets/bridge" "$OUT/asset-page.png"; then
+  echo "screenshot of the asset page: $OUT/asset-page.png"
+else
+  echo "(no screenshot of the asset page: see the message above)"
+fi
+echo "The server stops with this script; to browse the demo archive again:"
+echo "  $BIN/vlma-server token create --data-dir $OUT/data --role reader --name me   # prints a token"
+echo "  $BIN/vlma-server --data-dir $OUT/data --http 127.0.0.1:8080   # then open http://127.0.0.1:8080/ and sign in with it"

@@ -1,14 +1,28 @@
 find_package(OpenSSL REQUIRED)
 # vlma_transport: the gRPC server set-up, the generic REST gateway over the HTTP server
-# (cpp-httplib), /healthz, /metrics and the metrics registry. The service logic (engine,
-# storage) lives in other targets and is handed in as a grpc::Service.
+# (cpp-httplib), /healthz, /metrics, the metrics registry and the embedded web page. The
+# service logic (engine, storage) lives in other targets and is handed in as a grpc::Service.
 find_package(gRPC CONFIG REQUIRED)
 find_package(PkgConfig REQUIRED)
 # Debian's cpp-httplib is a compiled library: its Cflags (OpenSSL/zlib/brotli defines)
 # change class layouts, so always take them from pkg-config. GLOBAL: tests use it too.
 pkg_check_modules(CPPHTTPLIB REQUIRED IMPORTED_TARGET GLOBAL cpp-httplib)
 
+# The web page (web/) is compiled in: web_embed.cmake turns its files into a byte table.
+file(GLOB_RECURSE VLMA_WEB_FILES CONFIGURE_DEPENDS RELATIVE ${PROJECT_SOURCE_DIR}/web ${PROJECT_SOURCE_DIR}/web/*)
+list(SORT VLMA_WEB_FILES)
+list(TRANSFORM VLMA_WEB_FILES PREPEND ${PROJECT_SOURCE_DIR}/web/ OUTPUT_VARIABLE VLMA_WEB_PATHS)
+set(VLMA_WEB_CPP ${CMAKE_CURRENT_BINARY_DIR}/web_assets_data.cpp)
+add_custom_command(OUTPUT ${VLMA_WEB_CPP}
+  COMMAND ${CMAKE_COMMAND} -DWEB_DIR=${PROJECT_SOURCE_DIR}/web -DOUT=${VLMA_WEB_CPP}
+          "-DFILES=${VLMA_WEB_FILES}" -P ${CMAKE_CURRENT_SOURCE_DIR}/web_embed.cmake
+  DEPENDS ${VLMA_WEB_PATHS} ${CMAKE_CURRENT_SOURCE_DIR}/web_embed.cmake
+  COMMENT "Embedding the web page (${PROJECT_SOURCE_DIR}/web)"
+  VERBATIM)
+
+find_package(ZLIB REQUIRED)
 add_library(vlma_transport
+  http_body.cpp
   http_policy.cpp
   http_server.cpp
   metrics.cpp
@@ -17,13 +31,15 @@ add_library(vlma_transport
   rest_gateway.cpp
   rest_routes.cpp
   rest_stream.cpp
-  transport.cpp)
+  transport.cpp
+  web_assets.cpp
+  ${VLMA_WEB_CPP})
 target_include_directories(vlma_transport PUBLIC ${PROJECT_SOURCE_DIR})
 # httplib is PUBLIC: transport.h hands an httplib::Server to route hooks, and its class
 # layout depends on the Cflags.
 target_link_libraries(vlma_transport
   PUBLIC vlma_core vlma_proto gRPC::grpc++ PkgConfig::CPPHTTPLIB
-  PRIVATE gRPC::grpc++_reflection OpenSSL::SSL OpenSSL::Crypto)
+  PRIVATE gRPC::grpc++_reflection OpenSSL::SSL OpenSSL::Crypto ZLIB::ZLIB)
 
 # vlma_ingest: engine glue of the archive (session -> archive rows, archive -> engine
 # inputs, alignment against every placed session of an asset). No gRPC here.
@@ -39,18 +55,20 @@ target_link_libraries(vlma_ingest
 # ustar reader, sessions, the alignment job pool, results / exports / queries) and
 # vlma-server, the executable around it.
 find_package(OpenSSL REQUIRED)
-find_package(ZLIB REQUIRED)
 add_library(vlma_service
   auth.cpp
   convert.cpp
   files.cpp
   jobs.cpp
+  map_tiles.cpp
   queries.cpp
   service.cpp
   service_access.cpp
+  service_web.cpp
   tar.cpp
   uploads.cpp)
 target_include_directories(vlma_service PUBLIC ${PROJECT_SOURCE_DIR})
+set_source_files_properties(service_web.cpp PROPERTIES COMPILE_DEFINITIONS VLMA_VERSION="${PROJECT_VERSION}")
 target_link_libraries(vlma_service
   PUBLIC vlma_transport vlma_ingest vlma_storage vlma_align vlma_io vlma_core vlma_proto
   PRIVATE OpenSSL::Crypto ZLIB::ZLIB)

@@ -31,7 +31,8 @@ std::vector<RpcPolicy> MakePolicies() {
       M("GetUpload"),    M("CommitUpload"), M("UploadSession"),    M("GetSession"),      M("ListSessions"),
       M("DeleteSession"), M("AlignSession"), M("GetJob"),          M("ListJobs"),        M("CancelJob"),
       M("WatchJob"),     M("GetAlignment"), M("ExportTrajectory"), M("ExportMap"),       M("GetAssetHistory"),
-      M("FindObservations"), M("CreateToken"), M("ListTokens"),    M("RevokeToken"),     M("ListAuditEvents")};
+      M("FindObservations"), M("GetAssetMap"), M("GetMapTile"),   M("GetThumbnail"),    M("GetServerInfo"),
+      M("CreateToken"), M("ListTokens"),    M("RevokeToken"),     M("ListAuditEvents")};
   size_t i = 0;
   const auto p = [&](R role, T target, const char* field, bool mutating) {
     return RpcPolicy{names[i++].c_str(), role, target, field, mutating};
@@ -58,6 +59,10 @@ std::vector<RpcPolicy> MakePolicies() {
       p(R::kReader, T::kSessionId, "session_id", false),    // ExportMap (+ frame in handler)
       p(R::kReader, T::kAssetName, "asset", false),         // GetAssetHistory
       p(R::kReader, T::kAssetName, "asset", false),         // FindObservations
+      p(R::kReader, T::kAssetName, "asset", false),         // GetAssetMap
+      p(R::kReader, T::kAssetName, "asset", false),         // GetMapTile
+      p(R::kReader, T::kSessionId, "session_id", false),    // GetThumbnail
+      p(R::kReader, T::kNone, "", false),                   // GetServerInfo
       p(R::kAdmin, T::kGlobalAdmin, "", true),              // CreateToken
       p(R::kAdmin, T::kGlobalAdmin, "", false),             // ListTokens
       p(R::kAdmin, T::kGlobalAdmin, "", true),              // RevokeToken

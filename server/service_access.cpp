@@ -9,9 +9,8 @@
 #include "server/service_internal.h"
 
 namespace vlma::server {
-namespace {
 
-v1::TokenRole ToProto(TokenRole r) {
+v1::TokenRole ToProtoRole(TokenRole r) {
   switch (r) {
     case TokenRole::kReader: return v1::TOKEN_ROLE_READER;
     case TokenRole::kUploader: return v1::TOKEN_ROLE_UPLOADER;
@@ -19,6 +18,8 @@ v1::TokenRole ToProto(TokenRole r) {
   }
   return v1::TOKEN_ROLE_UNSPECIFIED;
 }
+
+namespace {
 
 Result<TokenRole> FromProto(v1::TokenRole r) {
   switch (r) {
@@ -32,7 +33,7 @@ Result<TokenRole> FromProto(v1::TokenRole r) {
 v1::Token ToProto(const TokenRecord& t) {
   v1::Token out;
   out.set_name(t.name);
-  out.set_role(ToProto(t.role));
+  out.set_role(ToProtoRole(t.role));
   for (const std::string& a : t.assets) out.add_assets(a);
   *out.mutable_create_time() = TimestampFromNs(t.created_at);
   if (t.expires_at != 0) *out.mutable_expire_time() = TimestampFromNs(t.expires_at);

@@ -9,11 +9,15 @@
 #include "core/status.h"
 #include "server/auth.h"
 #include "server/status_map.h"
+#include "vlma/v1/vlma.pb.h"
 
 namespace vlma::server {
 
 /// Full-name prefix of the service's methods, for VLMA_AUTHORIZE.
 inline constexpr const char* kAlignmentServicePrefix = "/vlma.v1.AlignmentService/";
+
+/// A token role in the API's terms (service_access.cpp).
+v1::TokenRole ToProtoRole(TokenRole role);
 
 }  // namespace vlma::server
 

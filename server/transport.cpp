@@ -24,8 +24,10 @@
 #include <sstream>
 #include <thread>
 
+#include "server/http_body.h"
 #include "server/http_policy.h"
 #include "server/status_map.h"
+#include "server/web_assets.h"
 
 namespace vlma::server {
 
@@ -195,7 +197,8 @@ void ConfigureServer(const TransportOptions& o, const RequestPolicy& policy, htt
   // Errors httplib answers itself (malformed requests) get a JSON body too.
   svr->set_error_handler(httplib::Server::HandlerWithResponse(
       [max_body](const httplib::Request&, httplib::Response& res) {
-        if (!res.body.empty()) return httplib::Server::HandlerResponse::Unhandled;
+        // A body set by a handler (also one sent by a content provider) is kept.
+        if (!res.body.empty() || res.content_length_ > 0) return httplib::Server::HandlerResponse::Unhandled;
         res.set_content(
             JsonErrorBody(CodeForHttpError(res.status), HttpErrorMessage(res.status, max_body)),
             "application/json");
@@ -244,7 +247,7 @@ void ServeRest(const RestGateway& gateway, std::chrono::milliseconds poll, const
   for (const auto& [k, v] : out.headers) res->set_header(k, v);
   if (out.status == 401) res->set_header("WWW-Authenticate", "Bearer realm=\"vlma\"");
   if (out.stream == nullptr) {
-    res->set_content(out.body, out.content_type);
+    SetResponseBody(req, res, std::move(out.body), out.content_type);
   } else {
     SetStreamingContent(std::move(out.stream), out.content_type, poll, res);
   }
@@ -515,6 +518,7 @@ Status Transport::StartHttp() {
                                        const httplib::ContentReader& reader) {
     ServeRestWithBody(*gateway_, options_.stream_poll, limit, req, reader, &res);
   };
+  AddWebRoutes(&svr);  // "/" and "/web/...": the page, before the REST catch-all
   svr.Get(".*", rest);
   svr.Post(".*", rest_body);
   svr.Put(".*", rest_body);

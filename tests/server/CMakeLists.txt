@@ -1,13 +1,20 @@
+find_package(ZLIB REQUIRED)
 vlma_add_test(NAME transport_test
   SOURCES
+    http_body_test.cpp
     hardening_test.cpp
     metrics_test.cpp
     rest_gateway_test.cpp
     transport_test.cpp
-  LIBS vlma_transport PkgConfig::CPPHTTPLIB)
+    web_assets_test.cpp
+  LIBS vlma_transport PkgConfig::CPPHTTPLIB ZLIB::ZLIB)
+target_compile_definitions(transport_test PRIVATE VLMA_WEB_DIR="${PROJECT_SOURCE_DIR}/web")
 vlma_add_test(NAME service_test
   SOURCES service_test.cpp
   LIBS vlma_service vlma_sim vlma_transport vlma_align vlma_io vlma_core PkgConfig::CPPHTTPLIB)
+vlma_add_test(NAME map_tiles_test
+  SOURCES map_tiles_test.cpp
+  LIBS vlma_service vlma_storage vlma_align vlma_io vlma_core)
 vlma_add_test(NAME access_test
   SOURCES access_test.cpp
   LIBS vlma_service vlma_sim vlma_transport vlma_align vlma_io vlma_core PkgConfig::CPPHTTPLIB)

@@ -49,7 +49,8 @@ const std::map<std::string, TokenRole>& Spec() {
       {"WatchJob", R::kReader},       {"GetAlignment", R::kReader},     {"ExportTrajectory", R::kReader},
       {"ExportMap", R::kReader},      {"GetAssetHistory", R::kReader},  {"FindObservations", R::kReader},
       {"CreateToken", R::kAdmin},     {"ListTokens", R::kAdmin},        {"RevokeToken", R::kAdmin},
-      {"ListAuditEvents", R::kAdmin},
+      {"ListAuditEvents", R::kAdmin},  {"GetAssetMap", R::kReader},      {"GetMapTile", R::kReader},
+      {"GetThumbnail", R::kReader},    {"GetServerInfo", R::kReader},
   };
   return spec;
 }
@@ -325,9 +326,12 @@ HttpResult CallRest(int port, const std::vector<RouteInfo>& routes, const pb::Me
       const size_t close = route->path_template.find('}', i);
       const std::string field = route->path_template.substr(i + 1, close - i - 1);
       const pb::FieldDescriptor* f = rest->GetDescriptor()->FindFieldByName(field);
-      path += f->cpp_type() == pb::FieldDescriptor::CPPTYPE_STRING
-                  ? rest->GetReflection()->GetString(*rest, f)
-                  : std::to_string(rest->GetReflection()->GetInt64(*rest, f));
+      const pb::Reflection* reflection = rest->GetReflection();
+      switch (f->cpp_type()) {
+        case pb::FieldDescriptor::CPPTYPE_STRING: path += reflection->GetString(*rest, f); break;
+        case pb::FieldDescriptor::CPPTYPE_INT32: path += std::to_string(reflection->GetInt32(*rest, f)); break;
+        default: path += std::to_string(reflection->GetInt64(*rest, f)); break;
+      }
       rest->GetReflection()->ClearField(rest.get(), f);
       i = close + 1;
     } else {

@@ -1063,6 +1063,64 @@ TEST(ArchiveIntegrity, DamagedBlobsAndDamagedFile) {
   EXPECT_TRUE(Contains(s, "integrity check")) << s.message();
 }
 
+TEST(ArchiveSessions, ThumbnailNearestInTime) {
+  TempDir dir;
+  auto archive = OpenOrDie(dir.db());
+  ASSERT_NE(archive, nullptr);
+  const std::int64_t asset = *archive->CreateAsset("a");
+  const NewSession s = MakeSession("s", 40, 2);  // reference keyframes (with thumbnails) at poses 0, 10, 20, 30
+  const std::int64_t id = *archive->InsertSession(asset, s);
+  const TimeNs t0 = s.trajectory.stamps[0];
+  // Pose 14 (a query keyframe at 15 has none): the nearest thumbnail is pose 10's.
+  auto near = archive->LoadThumbnailNear(id, t0 + 14 * 100'000'000LL);
+  ASSERT_TRUE(near.ok()) << near.status().ToString();
+  EXPECT_EQ(near->stamp, s.trajectory.stamps[10]);
+  EXPECT_EQ(near->keyframe_index, 2);
+  const auto& expected = s.keyframes[2].thumbnail_jpeg;
+  EXPECT_EQ(near->jpeg, expected);
+  EXPECT_EQ(archive->LoadThumbnailNear(id, t0 + 1'000'000'000'000LL)->stamp, s.trajectory.stamps[30]);
+  // Lidar-only sessions have none; unknown sessions are named.
+  NewSession lidar = MakeSession("lidar-only", 20, 2);
+  for (KeyframeRecord& k : lidar.keyframes) k.thumbnail_jpeg.clear();
+  const std::int64_t lid = *archive->InsertSession(asset, lidar);
+  auto none = archive->LoadThumbnailNear(lid, t0);
+  EXPECT_EQ(none.status().code(), StatusCode::kNotFound);
+  EXPECT_TRUE(Contains(none.status(), "no keyframe thumbnails")) << none.status().message();
+  EXPECT_EQ(archive->LoadThumbnailNear(9999, t0).status().code(), StatusCode::kNotFound);
+}
+
+TEST(ArchiveAlignment, PlacementStampsFollowEveryStoredAlignment) {
+  TempDir dir;
+  auto archive = OpenOrDie(dir.db());
+  ASSERT_NE(archive, nullptr);
+  const std::int64_t asset = *archive->CreateAsset("a");
+  NewSession root = MakeSession("root", 20, 1);
+  root.defines_asset_frame = true;
+  const std::int64_t r = *archive->InsertSession(asset, root);
+  const std::int64_t s = *archive->InsertSession(asset, MakeSession("second", 20, 1, 3.0));
+  auto stamps = archive->ListPlacementStamps(asset);
+  ASSERT_TRUE(stamps.ok()) << stamps.status().ToString();
+  ASSERT_EQ(stamps->size(), 2u);
+  EXPECT_EQ((*stamps)[0].session_id, r);
+  EXPECT_EQ((*stamps)[0].state, AlignmentState::kRoot);
+  EXPECT_EQ((*stamps)[1].state, AlignmentState::kPending);
+  EXPECT_EQ((*stamps)[1].alignment_created_at, 0);
+  AlignmentRecord a;
+  a.state = AlignmentState::kAligned;
+  a.method = "vlma";
+  a.job_id = 7;
+  a.T_asset_session = SE3Spline::Constant(Pose::Identity(), 0, 1).parameters();
+  ASSERT_TRUE(archive->StoreAlignment(s, a).ok());
+  const PlacementStamp first = (*archive->ListPlacementStamps(asset))[1];
+  EXPECT_EQ(first.state, AlignmentState::kAligned);
+  EXPECT_EQ(first.alignment_job_id, 7);
+  EXPECT_GT(first.alignment_created_at, 0);
+  ASSERT_TRUE(archive->StoreAlignment(s, a).ok());
+  EXPECT_NE((*archive->ListPlacementStamps(asset))[1].alignment_created_at, first.alignment_created_at)
+      << "a new alignment of the same session is told apart";
+  EXPECT_EQ(archive->ListPlacementStamps(999).status().code(), StatusCode::kNotFound);
+}
+
 TEST(ArchiveSize, RealisticScansPerSessionAndFileSize) {
   TempDir dir;
   auto archive = OpenOrDie(dir.db());
