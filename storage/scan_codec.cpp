@@ -19,7 +19,9 @@ using storage_internal::ByteWriter;
 constexpr char kMagic[5] = "VLSC";
 constexpr std::uint8_t kVersion = 1;
 constexpr size_t kHeaderBytes = 40;
-constexpr size_t kCrcOffset = 36;  // the CRC covers header bytes [0, 36) and the payload
+constexpr size_t kCrcOffset = 36;
+constexpr std::uint64_t kMaxInflateRatio = 1032;   // deflate's limit (258-byte matches in ~2 bits)
+constexpr std::uint64_t kInflateSlackBytes = 1024;  // zlib header, trailer, tiny streams  // the CRC covers header bytes [0, 36) and the payload
 
 enum Flag : std::uint8_t {
   kWide = 1,
@@ -299,6 +301,13 @@ Result<Header> ParseHeader(std::span<const std::uint8_t> blob) {
   if (expected_raw != h.raw_bytes) {
     return DataLoss("scan blob size mismatch: " + std::to_string(h.count) + " points need " +
                     std::to_string(expected_raw) + " raw bytes, header declares " + std::to_string(h.raw_bytes));
+  }
+  // Deflate expands at most ~1032:1, so a header whose raw size its payload cannot reach is
+  // refused before the raw buffer is allocated (found by fuzz/scan_codec_fuzz.cpp: 70 bytes
+  // declaring 4 GB).
+  if (h.raw_bytes > kMaxInflateRatio * std::uint64_t{h.compressed_bytes} + kInflateSlackBytes) {
+    return DataLoss("scan blob size mismatch: " + std::to_string(h.compressed_bytes) +
+                    " compressed bytes cannot inflate to the declared " + std::to_string(h.raw_bytes));
   }
   if (!std::isfinite(h.step_m) || h.step_m <= 0.0 || !std::isfinite(h.intensity_offset) ||
       !std::isfinite(h.intensity_scale)) {

@@ -12,6 +12,7 @@
 #include <vector>
 
 #include <gtest/gtest.h>
+#include <zlib.h>
 
 #include "synthetic_scan.h"
 
@@ -260,6 +261,31 @@ TEST(ScanCodec, CorruptionIsDataLoss) {
   std::vector<std::uint8_t> payload = good;
   payload[good.size() - 3] ^= 0xFF;
   ExpectDataLoss(payload, "CRC", "payload byte");
+}
+
+// fuzz/scan_codec_fuzz.cpp found it: a blob with a valid CRC whose header declares 4 GB of
+// raw payload behind 30 compressed bytes made DecodeScan allocate it before inflating. Here
+// 2^28 wide points (3 GiB) behind a 240-point payload: refused by DecodeScan and InspectScan.
+TEST(ScanCodec, RawSizeBeyondWhatThePayloadCanInflateToIsDataLoss) {
+  PointCloud cloud = SyntheticLidarScan(1, 4, 60);
+  std::vector<std::uint8_t> blob = *EncodeScan(cloud);
+  const auto put_u32 = [&blob](size_t at, std::uint32_t v) {
+    for (int i = 0; i < 4; ++i) blob[at + i] = static_cast<std::uint8_t>(v >> (8 * i));
+  };
+  blob[5] = 1;  // flags: wide, no intensity, no delta
+  blob[6] = blob[7] = 0;
+  put_u32(8, 1u << 28);        // points
+  put_u32(28, 12u << 28);      // raw bytes: 3 GiB, consistent with the point count
+  const std::uint32_t crc = [&blob] {
+    uLong c = crc32_z(0L, Z_NULL, 0);
+    c = crc32_z(c, blob.data(), 36);
+    return static_cast<std::uint32_t>(crc32_z(c, blob.data() + 40, blob.size() - 40));
+  }();
+  put_u32(36, crc);
+  ExpectDataLoss(blob, "cannot inflate", "3 GiB declared");
+  const auto info = InspectScan(blob);
+  ASSERT_FALSE(info.ok());
+  EXPECT_EQ(info.status().code(), StatusCode::kDataLoss);
 }
 
 }  // namespace
