@@ -16,7 +16,10 @@ option(VLMA_WERROR "Treat warnings as errors" ON)
 option(VLMA_BUILD_TESTS "Build the test suite" ON)
 option(VLMA_FUZZ "Build the libFuzzer targets of fuzz/ (clang; every source with ASan + UBSan)" OFF)
 if(VLMA_FUZZ)
-  add_compile_options(-fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer -g)
+  # fuzzer-no-link: every source reports its edges to libFuzzer (without it only the fuzz
+  # target's own file guides the search). Line tables are enough for symbolized reports.
+  add_compile_options(-fsanitize=address,undefined,fuzzer-no-link -fno-sanitize-recover=undefined
+                      -fno-omit-frame-pointer -gline-tables-only)
   add_link_options(-fsanitize=address,undefined)
 endif()
 
