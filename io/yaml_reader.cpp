@@ -196,6 +196,10 @@ Result<YamlNode> ParseWithFileStorage(const std::string& text, const std::string
     std::smatch m;
     if (std::regex_search(e.func, m, kWhere)) return InvalidArgument(source + ":" + m[1].str() + ": " + m[2].str());
     return InvalidArgument(source + ": " + (e.err.empty() ? std::string(e.what()) : e.err));
+  } catch (const std::exception& e) {
+    // cv::FileStorage's parser also throws std::length_error on some damaged documents
+    // (found by fuzz/calibration_fuzz.cpp: NUL bytes in a key), which would end the process.
+    return InvalidArgument(source + ": not a readable OpenCV FileStorage YAML file (" + e.what() + ")");
   }
 }
 

@@ -7,6 +7,7 @@
 #include <gtest/gtest.h>
 
 #include "core/se3.h"
+#include "io/yaml.h"
 #include "test_util.h"
 
 namespace vlma {
@@ -358,6 +359,41 @@ TEST(Kalibr, Errors) {
   EXPECT_NE(with("- [0.0, 0.0, 0.0, 1.0]", "- [0.0, 0.0, 0.5, 1.0]").message().find("field 'cam0.T_cam_imu': last row"),
             std::string::npos);
   EXPECT_NE(with("458.654, 457.296", "458.654, -457.296").message().find("field 'cam0.intrinsics'"), std::string::npos);
+}
+
+// fuzz/calibration_fuzz.cpp found it: cv::FileStorage throws std::length_error (not a
+// cv::Exception) on this damaged calibration (NUL bytes where a key was), which ended the
+// process. Now INVALID_ARGUMENT naming the file, from ParseYaml and ReadCalibration.
+TEST(Calibration, DamagedFileStorageYamlIsAnErrorNotACrash) {
+  static const char kBytes[] =
+      "%YAML:1.0\n"
+      "---\n"
+      "camera_name: cam0\n"
+      "camera_model: pinhole\n"
+      "distortion_model: none\n"
+      "image_width: 64\n"
+      "image_height: 48\n"
+      "camera_matrix: !!opencv-matrix\n"
+      "   rows: 3\n"
+      "   : [ 400., 0., 1.1500000000000000e+01, 1., 400.,\n"
+      "       2.3500000000000000e+01, 0., 0., 1. ]\n"
+      "\0\0\0\0\0\0\0\0on_coefficients: !!opencv-matrixo   r\n"
+      "ws: 1\n"
+      "   cols: 1,\n"
+      "       -1.2000000000000000e-01, 0., 0. ,0., 1. ]\n";
+  const std::string text(kBytes, sizeof(kBytes) - 1);
+  const auto parsed = ParseYaml(text, "calibration.yaml");
+  ASSERT_FALSE(parsed.ok());
+  EXPECT_EQ(parsed.status().code(), StatusCode::kInvalidArgument);
+  EXPECT_NE(parsed.status().message().find("calibration.yaml"), std::string::npos) << parsed.status().message();
+
+  const test::TempDir dir;
+  const auto path = dir.path() / "calibration.yaml";
+  test::WriteFile(path, text);
+  const auto calibration = ReadCalibration(path);
+  ASSERT_FALSE(calibration.ok());
+  EXPECT_NE(calibration.status().message().find("calibration.yaml"), std::string::npos)
+      << calibration.status().message();
 }
 
 }  // namespace
