@@ -33,6 +33,11 @@ find_package(Threads REQUIRED)
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs features2d calib3d)
 
+# Before the modules: fuzz/ registers its corpus replays as tests.
+if(VLMA_BUILD_TESTS)
+  enable_testing()
+endif()
+
 # Every module lives in its own folder with its own CMakeLists.txt.
 foreach(module core io sim align storage proto server client bench fuzz)
   if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${module}/CMakeLists.txt)
@@ -41,7 +46,6 @@ foreach(module core io sim align storage proto server client bench fuzz)
 endforeach()
 
 if(VLMA_BUILD_TESTS)
-  enable_testing()
   find_package(GTest REQUIRED)
   add_subdirectory(tests)
 endif()
