@@ -40,8 +40,12 @@ fi
 
 BUILD_DIR=${VLMA_BUILD_DIR:-build}
 if [ ! -f "$BUILD_DIR/build.ninja" ]; then
-  cmake -S . -B "$BUILD_DIR" -G Ninja -DCMAKE_BUILD_TYPE=Release
+  # VLMA_CMAKE_ARGS: extra configure options (the image build: -DVLMA_BUILD_TESTS=OFF).
+  # shellcheck disable=SC2086
+  cmake -S . -B "$BUILD_DIR" -G Ninja -DCMAKE_BUILD_TYPE=Release ${VLMA_CMAKE_ARGS:-}
 fi
 JOBS=${VLMA_JOBS:-$(nproc)}
-cmake --build "$BUILD_DIR" -j "$JOBS"
+# VLMA_TARGETS: build only these targets (space-separated; default: all).
+# shellcheck disable=SC2086
+cmake --build "$BUILD_DIR" -j "$JOBS" ${VLMA_TARGETS:+--target $VLMA_TARGETS}
 echo "[setup] built into $BUILD_DIR/ (binaries in $BUILD_DIR/bin)"
