@@ -16,7 +16,10 @@ option(VLMA_WERROR "Treat warnings as errors" ON)
 option(VLMA_BUILD_TESTS "Build the test suite" ON)
 option(VLMA_FUZZ "Build the libFuzzer targets of fuzz/ (clang; every source with ASan + UBSan)" OFF)
 if(VLMA_FUZZ)
-  add_compile_options(-fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer -g)
+  # fuzzer-no-link: every source reports its edges to libFuzzer (without it only the fuzz
+  # target's own file guides the search). Line tables are enough for symbolized reports.
+  add_compile_options(-fsanitize=address,undefined,fuzzer-no-link -fno-sanitize-recover=undefined
+                      -fno-omit-frame-pointer -gline-tables-only)
   add_link_options(-fsanitize=address,undefined)
 endif()
 
@@ -30,6 +33,11 @@ find_package(Threads REQUIRED)
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs features2d calib3d)
 
+# Before the modules: fuzz/ registers its corpus replays as tests.
+if(VLMA_BUILD_TESTS)
+  enable_testing()
+endif()
+
 # Every module lives in its own folder with its own CMakeLists.txt.
 foreach(module core io sim align storage proto server client bench fuzz)
   if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${module}/CMakeLists.txt)
@@ -38,7 +46,6 @@ foreach(module core io sim align storage proto server client bench fuzz)
 endforeach()
 
 if(VLMA_BUILD_TESTS)
-  enable_testing()
   find_package(GTest REQUIRED)
   add_subdirectory(tests)
 endif()
