@@ -235,21 +235,6 @@ Result<JobRecord> JobRunner::Submit(const v1::AlignSessionRequest& request) {
                                 " with other parameters; cancel it first");
     }
   }
-  for (auto it = jobs.rbegin(); it != jobs.rend(); ++it) {
-    if (it->state == JobState::kInterrupted && it->params == json) {
-      {
-        std::lock_guard lock(mu_);
-        if (queue_.size() >= options_.queue_capacity) {
-          return ResourceExhausted("the job queue is full (" + std::to_string(queue_.size()) + " jobs queued); retry later");
-        }
-      }
-      VLMA_RETURN_IF_ERROR(archive_->RequeueJob(it->id));
-      VLMA_RETURN_IF_ERROR(Enqueue(it->id, true));
-      VLMA_ASSIGN_OR_RETURN(const JobRecord j, archive_->GetJob(it->id));
-      PublishRecord(j, "requeued");
-      return j;
-    }
-  }
   {
     std::lock_guard lock(mu_);
     if (queue_.size() >= options_.queue_capacity) {

@@ -13,7 +13,8 @@
 /// ends CANCELLED at the engine's next check.
 /// Start: MarkRunningJobsInterrupted(), then every queued job is queued again (beyond the
 /// queue bound if need be). Stop (destructor): running jobs are stopped through their
-/// cancel flag and left INTERRUPTED, queued ones stay queued for the next start.
+/// cancel flag and left INTERRUPTED (AlignSession runs them again as new jobs), queued
+/// ones stay queued for the next start.
 /// Thread safety: every method may be called concurrently. Ownership: the Archive is the
 /// caller's and must outlive the runner.
 
@@ -77,9 +78,9 @@ class JobRunner {
   /// AlignSession: validates the request (session exists and is not the asset's root,
   /// method known, the method's data present, options valid, reference ids placed
   /// sessions of the same asset), then returns the session's queued/running job when its
-  /// params are the same (FAILED_PRECONDITION when different), requeues its newest
-  /// interrupted job with the same params, or creates a job. RESOURCE_EXHAUSTED when
-  /// the queue is full (nothing stored).
+  /// params are the same (FAILED_PRECONDITION when different), or creates a job: a job
+  /// that ended (interrupted ones too) keeps its record, the new run gets a new id.
+  /// RESOURCE_EXHAUSTED when the queue is full (nothing stored).
   Result<JobRecord> Submit(const v1::AlignSessionRequest& request);
   /// FAILED_PRECONDITION for a job in a final state; NOT_FOUND unknown id. For a running
   /// job waits up to `wait` for it to stop and returns its state then.

@@ -1076,7 +1076,7 @@ TEST(Jobs, RunningJobIsInterruptedByARestartAndCanBeRerun) {
   EXPECT_EQ(now.state(), v1::JOB_STATE_INTERRUPTED) << now.message();
   const v1::Job rerun = Align(stub, s1, &s, "vlma-rigid");
   ASSERT_TRUE(s.ok()) << s.error_message();
-  EXPECT_EQ(rerun.job_id(), job.job_id()) << "the interrupted job is requeued";
+  EXPECT_NE(rerun.job_id(), job.job_id()) << "a new job; the interrupted one keeps its record";
   const v1::Job done = WatchToEnd(stub, rerun.job_id());
   EXPECT_EQ(done.state(), v1::JOB_STATE_SUCCEEDED) << done.message();
   v1::GetAlignmentRequest ar;
@@ -1084,7 +1084,12 @@ TEST(Jobs, RunningJobIsInterruptedByARestartAndCanBeRerun) {
   v1::Alignment a;
   ASSERT_TRUE(stub.GetAlignment(Ctx().get(), ar, &a).ok());
   EXPECT_EQ(a.method(), "vlma-rigid");
-  EXPECT_EQ(a.job_id(), job.job_id());
+  EXPECT_EQ(a.job_id(), rerun.job_id());
+  v1::GetJobRequest old;
+  old.set_job_id(job.job_id());
+  v1::Job interrupted;
+  ASSERT_TRUE(stub.GetJob(Ctx().get(), old, &interrupted).ok());
+  EXPECT_EQ(interrupted.state(), v1::JOB_STATE_INTERRUPTED) << "its record is not overwritten";
   EXPECT_EQ(a.spline().control_poses_size(), 1);
   server.reset();
   fs::remove_all(dir);
