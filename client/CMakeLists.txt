@@ -7,28 +7,17 @@ find_package(CLI11 CONFIG REQUIRED)  # command lines (libcli11-dev, header-only)
 
 # The network-free parts of the remote commands (upload archive passes, checksums,
 # argument parsing, tables, progress lines); tests/client links them too.
-# The ustar writer is the server's (server/tar.h WriteTar). server/tar.cpp depends on
-# vlma_core only; it is compiled in here rather than linking vlma_service, which would
-# make the client build (and link) the whole server. A `vlma_tar` target, if the server
-# side defines one, is used instead.
-if(TARGET vlma_tar)
-  set(VLMA_CLIENT_TAR_SOURCES)
-else()
-  set(VLMA_CLIENT_TAR_SOURCES ${PROJECT_SOURCE_DIR}/server/tar.cpp)
-endif()
+# The tar writer is the server's (server/tar.h WriteTar, target vlma_tar: no gRPC).
 add_library(vlma_client_util STATIC
   bag_commands.cpp
   checksums.cpp
   format.cpp
   progress.cpp
   remote_args.cpp
-  upload_archive.cpp
-  ${VLMA_CLIENT_TAR_SOURCES})
+  upload_archive.cpp)
 target_include_directories(vlma_client_util PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(vlma_client_util PUBLIC vlma_bag vlma_core CLI11::CLI11 PRIVATE OpenSSL::Crypto ZLIB::ZLIB)
-if(TARGET vlma_tar)
-  target_link_libraries(vlma_client_util PUBLIC vlma_tar)
-endif()
+target_link_libraries(vlma_client_util PUBLIC vlma_bag vlma_tar vlma_core CLI11::CLI11
+  PRIVATE OpenSSL::Crypto ZLIB::ZLIB)
 
 add_executable(vlma main.cpp offline.cpp outputs.cpp remote.cpp)
 target_include_directories(vlma PRIVATE ${PROJECT_SOURCE_DIR})

@@ -19,6 +19,8 @@ PACKAGES=(
   librosbag-storage-dev pluginlib-dev libclass-loader-dev librcpputils-dev
   libsensor-msgs-dev libnav-msgs-dev libgeometry-msgs-dev libtf2-msgs-dev
   liblz4-dev libzstd-dev             # MCAP chunk compression
+  libarchive-dev                     # the upload tar reader (server/tar_reader.cpp)
+  openssl                            # tests: CAs and certificates for TLS / mutual TLS
   # Bag tests: bags written by Debian's python3-rosbag; images decoded by PIL; MCAP by npm.
   python3-rosbag python3-sensor-msgs python3-nav-msgs python3-geometry-msgs python3-tf2-msgs
   python3-pil                        # (node and npm come with the machine; the MCAP tests skip without them)

@@ -40,6 +40,13 @@ target_link_libraries(vlma_ingest
 # vlma-server, the executable around it.
 find_package(OpenSSL REQUIRED)
 find_package(ZLIB REQUIRED)
+# vlma_tar: the upload archive format (server/tar.h): the deterministic ustar writer (the
+# vlma client links it too) and the reader on libarchive (Debian libarchive-dev).
+find_package(LibArchive REQUIRED)
+add_library(vlma_tar tar.cpp tar_reader.cpp)
+target_include_directories(vlma_tar PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(vlma_tar PUBLIC vlma_core PRIVATE LibArchive::LibArchive)
+
 add_library(vlma_service
   auth.cpp
   convert.cpp
@@ -48,11 +55,10 @@ add_library(vlma_service
   queries.cpp
   service.cpp
   service_access.cpp
-  tar.cpp
   uploads.cpp)
 target_include_directories(vlma_service PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(vlma_service
-  PUBLIC vlma_transport vlma_ingest vlma_storage vlma_align vlma_io vlma_core vlma_proto
+  PUBLIC vlma_transport vlma_ingest vlma_storage vlma_tar vlma_align vlma_io vlma_core vlma_proto
   PRIVATE OpenSSL::Crypto ZLIB::ZLIB)
 
 add_executable(vlma-server main.cpp)

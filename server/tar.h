@@ -9,10 +9,10 @@
 /// prefixed by the directory's own name. Names longer than 100 bytes use the ustar prefix
 /// field (up to 255 bytes in all); names that cannot be split so get a PAX 'x' header.
 ///
-/// Reader: ustar (POSIX "ustar\0" + "00" and GNU "ustar  ") headers with verified header
-/// checksums; regular files and directories only. PAX extended headers ('x': path and size
-/// records are applied; 'g': skipped) and GNU long names ('L') are understood. Symlinks,
-/// hard links, devices, FIFOs and any other type are refused, as are absolute names, ".."
+/// Reader (server/tar_reader.cpp, on libarchive): ustar, pax and GNU tar headers parsed and
+/// checksummed by libarchive, no compression; old V7 tars (no ustar magic) refused. Regular
+/// files and directories only: symlinks, hard links, devices, FIFOs, sparse files and any
+/// other type are refused, as are absolute names, ".."
 /// components, empty components, backslashes and control characters, duplicate files, and
 /// names the policy rejects (by default: outside the session layout). Every error is
 /// INVALID_ARGUMENT naming the entry (by its name and its 1-based position in the archive).
