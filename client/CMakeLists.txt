@@ -19,7 +19,7 @@ target_include_directories(vlma_client_util PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(vlma_client_util PUBLIC vlma_bag vlma_tar vlma_core CLI11::CLI11
   PRIVATE OpenSSL::Crypto ZLIB::ZLIB)
 
-add_executable(vlma main.cpp offline.cpp outputs.cpp remote.cpp)
+add_executable(vlma main.cpp access_commands.cpp offline.cpp outputs.cpp remote.cpp remote_channel.cpp)
 target_include_directories(vlma PRIVATE ${PROJECT_SOURCE_DIR})
 target_include_directories(vlma SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(vlma PRIVATE vlma_client_util vlma_proto gRPC::grpc++ vlma_align vlma_io vlma_core

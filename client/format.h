@@ -4,6 +4,7 @@
 
 #include <cstdint>
 #include <string>
+#include <string_view>
 #include <vector>
 
 namespace vlma::cli {
@@ -17,7 +18,8 @@ class Table {
     bool right = false;  ///< right-align (numbers)
   };
   explicit Table(std::vector<Column> columns);
-  /// Missing cells are empty, extra cells are an error caught in debug builds.
+  /// Missing cells are empty, extra cells are an error caught in debug builds. Cells are
+  /// made Printable (they hold names and messages from the server).
   void AddRow(std::vector<std::string> cells);
   std::size_t rows() const { return rows_.size(); }
   std::string ToString() const;
@@ -26,6 +28,11 @@ class Table {
   std::vector<Column> columns_;
   std::vector<std::vector<std::string>> rows_;
 };
+
+/// `text` safe to print on a terminal: C0 and C1 control characters (ESC, CR, BEL, ...),
+/// DEL, bidirectional overrides and isolates (U+202A-U+202E, U+2066-U+2069) and bytes that
+/// are not UTF-8 become visible escapes ("\x1b", "\u202e"); other UTF-8 is kept.
+std::string Printable(std::string_view text);
 
 /// "812 B", "1.5 KB", "12.3 MB", "2.10 GB" (powers of 1000).
 std::string FormatBytes(std::uint64_t bytes);

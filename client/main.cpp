@@ -24,13 +24,16 @@ constexpr const char* kFooter = R"(
 From a bag: `vlma inspect BAG` suggests the `vlma import bag BAG --out DIR ...` command line;
 `vlma upload BAG --asset NAME` converts it on the fly. Offline commands need no server. Remote commands talk to a
 vlma-server over gRPC; their options --server, --json and --timeout go before or after
-the command's name:
+the command's name, as do --token-file F (default $VLMA_TOKEN), --tls-ca FILE (default
+$VLMA_TLS_CA; TLS on), --tls-cert/--tls-key (mutual TLS) and --tls-server-name:
   upload SESSION_DIR|BAG --asset NAME [--name SESSION_NAME] [import flags]   (resumable)
   align SESSION_ID [--method M] [--reference ID,...] [--no-wait]
   assets | create-asset NAME | sessions --asset NAME | jobs [--session ID]
   history --asset NAME [--at X,Y,Z [--radius R] [--max-sessions N]]
   export trajectory SESSION_ID [--frame asset|session|session:ID] --out FILE|-  (TUM)
   export map SESSION_ID [--frame asset|session|session:ID] --out FILE.ply [--voxel V]
+  audit [--asset NAME] [--limit N]                                      (admin token)
+  token create --name N --role reader|uploader|admin [--assets A,B] [--expires 90d] | token list | token revoke N
 --server defaults to $VLMA_SERVER, else 127.0.0.1:50051.
 
 `vlma align SESSION_ID` is the remote command, `vlma align --reference REF ...` the offline one.
@@ -56,6 +59,8 @@ struct CommandLine {
   JobsArgs jobs;
   HistoryArgs history;
   ExportArgs export_args;
+  AuditArgs audit;
+  TokenArgs token;
 };
 
 int Usage(const std::string& command, const std::string& message) {
@@ -90,7 +95,8 @@ int Align(CommandLine& cl, const CLI::App& app, const CLI::App& sub) {
     return RunAlignRemote(cl.remote, cl.align);
   }
   if (RemoteOptionsGiven(app) || RemoteOptionsGiven(sub) || cl.align.no_wait) {
-    return Usage("align", "--server, --json, --timeout and --no-wait are for the remote align (vlma align SESSION_ID)");
+    return Usage("align", "--server, --json, --timeout, --token-file, --tls-* and --no-wait are for the remote align "
+                         "(vlma align SESSION_ID)");
   }
   OfflineAlignArgs& o = cl.offline_align;
   o.reference = cl.align.reference_list;
@@ -180,6 +186,13 @@ int main(int argc, char** argv) {
   CLI::App* exp = remote("export", "export trajectory|map SESSION_ID: a trajectory (TUM) or a map (PLY)");
   DefineExportArgs(*exp, cl.export_args);
   commands.emplace_back(exp, Remote(cl, "export", cl.export_args, CheckExportArgs, RunExport));
+  CLI::App* audit = remote("audit", "the audit log of mutating calls, newest first (admin token)");
+  DefineAuditArgs(*audit, cl.audit);
+  commands.emplace_back(audit, Remote(cl, "audit", cl.audit, CheckAuditArgs, RunAudit));
+  CLI::App* token = remote("token", "API tokens over the admin RPCs: create, list, revoke (admin token)");
+  DefineTokenArgs(*token, cl.token);
+  for (CLI::App* sub : token->get_subcommands([](CLI::App*) { return true; })) AddRemoteOptions(*sub, cl.remote);
+  commands.emplace_back(token, Remote(cl, "token", cl.token, CheckTokenArgs, RunToken));
 
   app.footer(kFooter);  // after the subcommands, which would inherit it
   try {
@@ -206,7 +219,7 @@ int main(int argc, char** argv) {
     if (!sub->parsed()) continue;
     const bool offline = sub == evaluate || sub == plot || sub == inspect || sub == import_bag;
     if (offline && RemoteOptionsGiven(app)) {
-      return Usage(sub->get_name(), "--server/--json/--timeout before '" + sub->get_name() +
+      return Usage(sub->get_name(), "--server/--json/--timeout/--token-file/--tls-* before '" + sub->get_name() +
                                         "' are for remote commands; the offline command takes its own options "
                                         "after its name");
     }

@@ -17,6 +17,7 @@
 #include "client/checksums.h"
 #include "client/format.h"
 #include "client/progress.h"
+#include "client/remote_channel.h"
 #include "client/upload_archive.h"
 #include "vlma/v1/vlma.grpc.pb.h"
 
@@ -25,47 +26,13 @@ namespace {
 
 namespace fs = std::filesystem;
 namespace v1 = ::vlma::v1;
-using Stub = v1::AlignmentService::Stub;
-template <class Req, class Resp>
-using Method = grpc::Status (Stub::*)(grpc::ClientContext*, const Req&, Resp*);
 
-constexpr int kExitOk = 0;
-constexpr int kExitUsage = 2;
-constexpr int kExitNoOverlap = 3;
-constexpr int kExitServer = 4;
 constexpr std::size_t kChunkBytes = 1 << 20;  // upload chunks: at most 1 MiB
 constexpr int kMaxRetries = 6;                // per chunk, backoff 0.5, 1, 2, 4, 8, 8 s
-
-
-const char* CodeName(grpc::StatusCode c) {
-  static const char* kNames[] = {"OK", "CANCELLED", "UNKNOWN", "INVALID_ARGUMENT", "DEADLINE_EXCEEDED",
-                                 "NOT_FOUND", "ALREADY_EXISTS", "PERMISSION_DENIED", "RESOURCE_EXHAUSTED",
-                                 "FAILED_PRECONDITION", "ABORTED", "OUT_OF_RANGE", "UNIMPLEMENTED", "INTERNAL",
-                                 "UNAVAILABLE", "DATA_LOSS", "UNAUTHENTICATED"};
-  const int i = static_cast<int>(c);
-  return i >= 0 && i < 17 ? kNames[i] : "UNKNOWN";
-}
-
-int ExitCodeFor(grpc::StatusCode c) {
-  switch (c) {
-    case grpc::StatusCode::OK: return kExitOk;
-    case grpc::StatusCode::INVALID_ARGUMENT:
-    case grpc::StatusCode::NOT_FOUND:
-    case grpc::StatusCode::ALREADY_EXISTS:
-    case grpc::StatusCode::FAILED_PRECONDITION:
-    case grpc::StatusCode::OUT_OF_RANGE: return kExitUsage;
-    default: return kExitServer;
-  }
-}
 
 bool Retryable(grpc::StatusCode c) {
   return c == grpc::StatusCode::UNAVAILABLE || c == grpc::StatusCode::DEADLINE_EXCEEDED ||
          c == grpc::StatusCode::ABORTED;
-}
-
-int Fail(const std::string& message, int code) {
-  std::cerr << "vlma: " << message << "\n";
-  return code;
 }
 
 int BackoffMs(int attempt) { return 500 << std::min(attempt, 4); }
@@ -73,90 +40,6 @@ int BackoffMs(int attempt) { return 500 << std::min(attempt, 4); }
 void Backoff(int attempt) { std::this_thread::sleep_for(std::chrono::milliseconds(BackoffMs(attempt))); }
 
 std::string Seconds(double s) { return FormatFixed(s, s < 10 ? 1 : 0) + " s"; }
-
-/// One channel to the server and the calls over it.
-class Remote {
- public:
-  explicit Remote(RemoteOptions opts) : opts_(std::move(opts)) {
-    grpc::ChannelArguments args;
-    args.SetMaxReceiveMessageSize(-1);  // trajectories and alignments can exceed 4 MB
-    // Reconnect soon after the server comes back (gRPC's default backoff grows to 120 s),
-    // so the retries of an upload find it.
-    args.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, 500);
-    args.SetInt(GRPC_ARG_MIN_RECONNECT_BACKOFF_MS, 500);
-    args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, 4000);
-    channel_ = grpc::CreateCustomChannel(opts_.server, grpc::InsecureChannelCredentials(), args);
-    stub_ = v1::AlignmentService::NewStub(channel_);
-  }
-  Stub& stub() { return *stub_; }
-  const RemoteOptions& opts() const { return opts_; }
-
-  template <class Req, class Resp>
-  grpc::Status Call(Method<Req, Resp> method, const Req& req, Resp* resp, double timeout_s = 0) {
-    grpc::ClientContext ctx;
-    const double t = timeout_s > 0 ? timeout_s : opts_.timeout_s;
-    ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::milliseconds(static_cast<long long>(t * 1000)));
-    return (stub_.get()->*method)(&ctx, req, resp);
-  }
-
-  std::string Describe(const std::string& rpc, const grpc::Status& s) {
-    const bool connected = channel_->GetState(false) == GRPC_CHANNEL_READY;
-    if (s.error_code() == grpc::StatusCode::UNAVAILABLE ||
-        (s.error_code() == grpc::StatusCode::DEADLINE_EXCEEDED && !connected)) {
-      return "cannot reach vlma-server at " + opts_.server + ": " + s.error_message();
-    }
-    if (s.error_code() == grpc::StatusCode::DEADLINE_EXCEEDED) {
-      return "vlma-server at " + opts_.server + " did not answer " + rpc + " in time (" + s.error_message() + ")";
-    }
-    return rpc + ": " + CodeName(s.error_code()) + ": " + s.error_message();
-  }
-
-  /// Prints why `rpc` failed; returns the exit code for it.
-  int Report(const std::string& rpc, const grpc::Status& s) {
-    return Fail(Describe(rpc, s), ExitCodeFor(s.error_code()));
-  }
-
- private:
-  RemoteOptions opts_;
-  std::shared_ptr<grpc::Channel> channel_;
-  std::unique_ptr<Stub> stub_;
-};
-
-/// All pages of a List* call merged into one response (next_page_token cleared).
-template <class Req, class Resp>
-grpc::Status ListAll(Remote& r, Method<Req, Resp> method, Req req, Resp* all) {
-  for (int page = 0; page < 100000; ++page) {
-    Resp resp;
-    grpc::Status s = r.Call(method, req, &resp);
-    if (!s.ok()) return s;
-    all->MergeFrom(resp);
-    if (resp.next_page_token().empty() || resp.next_page_token() == req.page_token()) break;
-    req.set_page_token(resp.next_page_token());
-  }
-  all->clear_next_page_token();
-  return grpc::Status::OK;
-}
-
-int PrintJson(const google::protobuf::Message& m) {
-  google::protobuf::util::JsonPrintOptions o;
-  o.always_print_primitive_fields = true;
-  std::string out;
-  const auto st = google::protobuf::util::MessageToJsonString(m, &out, o);
-  if (!st.ok()) return Fail("cannot print the response as JSON: " + st.ToString(), kExitServer);
-  std::cout << out << "\n";
-  return kExitOk;
-}
-
-int PrintTable(const Table& t, const std::string& empty_message) {
-  if (t.rows() == 0) {
-    std::cout << empty_message << "\n";
-  } else {
-    std::cout << t.ToString();
-  }
-  return kExitOk;
-}
-
-std::string Ts(const google::protobuf::Timestamp& t) { return FormatUtc(t.seconds(), t.nanos()); }
 
 double TsSeconds(const google::protobuf::Timestamp& t) { return static_cast<double>(t.seconds()) + t.nanos() * 1e-9; }
 
@@ -216,7 +99,7 @@ int CreateAssetCommand(Remote& r, const CreateAssetArgs* a) {
   v1::Asset asset;
   if (grpc::Status s = r.Call(&Stub::CreateAsset, req, &asset); !s.ok()) return r.Report("CreateAsset", s);
   if (r.opts().json) return PrintJson(asset);
-  std::cout << "created asset " << asset.name() << "\n";
+  std::cout << "created asset " << Printable(asset.name()) << "\n";
   return kExitOk;
 }
 
@@ -344,6 +227,7 @@ grpc::Status ReceiveMap(Remote& r, const ExportArgs& a, std::ofstream& file, v1:
   req.set_frame(a.frame);
   req.set_voxel_m(a.voxel_m);
   grpc::ClientContext ctx;  // no deadline: a map of a long session takes a while
+  r.Authorize(ctx);
   auto reader = r.stub().ExportMap(&ctx, req);
   std::optional<TransferProgress> progress;
   v1::MapChunk chunk;
@@ -587,7 +471,7 @@ int Uploader::Commit() {
 int Uploader::PrintResult() {
   if (r_.opts().json) return PrintJson(session_);
   std::cout << "session " << session_.session_id() << " uploaded: asset " << session_.asset() << ", name "
-            << session_.name() << ", " << session_.pose_count() << " poses, " << session_.image_count()
+            << Printable(session_.name()) << ", " << session_.pose_count() << " poses, " << session_.image_count()
             << " images, " << session_.scan_count() << " scans, "
             << FormatBytes(static_cast<std::uint64_t>(std::max<std::int64_t>(0, session_.size_bytes()))) << "\n";
   return kExitOk;
@@ -632,11 +516,13 @@ grpc::Status WatchToEnd(Remote& r, v1::Job* job) {
   grpc::Status s;
   for (int attempt = 0; attempt <= kMaxRetries; ++attempt) {
     grpc::ClientContext ctx;  // no deadline: jobs run for minutes
+    r.Authorize(ctx);
     auto reader = r.stub().WatchJob(&ctx, req);
     v1::JobEvent ev;
     while (reader->Read(&ev)) {
       *job = ev.job();
-      line.Update(job->job_id(), ev.stage().empty() ? job->stage() : ev.stage(), ev.percent(), ev.message());
+      line.Update(job->job_id(), Printable(ev.stage().empty() ? job->stage() : ev.stage()), ev.percent(),
+                  Printable(ev.message()));
     }
     s = reader->Finish();
     if (Final(job->state())) break;
@@ -695,7 +581,7 @@ int ReportAlignment(Remote& r, const v1::Job& job) {
   if (al.state() == v1::SESSION_STATE_ALIGNED || al.state() == v1::SESSION_STATE_ROOT) {
     std::cout << ", " << al.quality().relative_poses() << " relative poses against session(s) " << JoinIds(al);
   } else if (!al.message().empty()) {
-    std::cout << " - " << al.message();
+    std::cout << " - " << Printable(al.message());
   }
   std::cout << "\n";
   return rc;

@@ -9,6 +9,8 @@
 #include <cmath>
 #include <cstdlib>
 #include <filesystem>
+#include <fstream>
+#include <map>
 #include <set>
 #include <sstream>
 
@@ -73,6 +75,16 @@ void AddRemoteOptions(CLI::App& app, RemoteOptions& opts) {
   app.add_flag("--json", opts.json, "print the response as protobuf JSON, one object, instead of text")
       ->group(kRemoteGroup);
   app.add_option("--timeout", opts.timeout_s, "deadline of single calls in seconds (default 30)")->group(kRemoteGroup);
+  app.add_option("--token-file", opts.token_file, "file holding the API token (default: the token in $VLMA_TOKEN)")
+      ->group(kRemoteGroup);
+  app.add_option("--tls-ca", opts.tls_ca, "PEM CA certificates: connect over TLS, trusting them (default $VLMA_TLS_CA)")
+      ->group(kRemoteGroup);
+  app.add_option("--tls-cert", opts.tls_cert, "PEM client certificate, for a server that wants one (mutual TLS)")
+      ->group(kRemoteGroup);
+  app.add_option("--tls-key", opts.tls_key, "PEM private key of --tls-cert")->group(kRemoteGroup);
+  app.add_option("--tls-server-name", opts.tls_server_name,
+                 "name the server's certificate must carry (default: the --server host)")
+      ->group(kRemoteGroup);
 }
 
 bool RemoteOptionsGiven(const CLI::App& app) {
@@ -82,12 +94,78 @@ bool RemoteOptionsGiven(const CLI::App& app) {
   return false;
 }
 
+namespace {
+
+/// The whole of a small file; `what` names its flag. INVALID_ARGUMENT when unreadable.
+Result<std::string> ReadSmallFile(const std::string& path, const std::string& what) {
+  std::error_code ec;
+  if (!std::filesystem::is_regular_file(path, ec)) return InvalidArgument(what + ": no such file '" + path + "'");
+  if (std::filesystem::file_size(path, ec) > (1u << 20)) return InvalidArgument(what + ": '" + path + "' is over 1 MiB");
+  std::ifstream in(path, std::ios::binary);
+  std::ostringstream text;
+  text << in.rdbuf();
+  if (!in) return InvalidArgument(what + ": cannot read '" + path + "'");
+  return text.str();
+}
+
+std::string Trim(const std::string& s) {
+  const auto space = [](unsigned char c) { return std::isspace(c) != 0; };
+  auto b = std::find_if_not(s.begin(), s.end(), space);
+  auto e = std::find_if_not(s.rbegin(), s.rend(), space).base();
+  return b < e ? std::string(b, e) : std::string();
+}
+
+/// The token from --token-file, else $VLMA_TOKEN; checked to fit an HTTP/2 header.
+Status ResolveToken(RemoteOptions& opts) {
+  std::string from;
+  if (!opts.token_file.empty()) {
+    VLMA_ASSIGN_OR_RETURN(const std::string text, ReadSmallFile(opts.token_file, "--token-file"));
+    opts.token = Trim(text);
+    from = "--token-file " + opts.token_file;
+    if (opts.token.empty()) return InvalidArgument(from + " is empty");
+  } else if (const char* env = std::getenv("VLMA_TOKEN"); env && *env) {
+    opts.token = Trim(env);
+    from = "$VLMA_TOKEN";
+  }
+  const bool printable = std::all_of(opts.token.begin(), opts.token.end(), [](char c) { return c > 0x20 && c < 0x7F; });
+  if (!printable || opts.token.size() > 4096) {
+    opts.token.clear();
+    return InvalidArgument(from + " does not hold a token (one line of printable characters without spaces)");
+  }
+  return Status::Ok();
+}
+
+Status ResolveTls(RemoteOptions& opts) {
+  if (opts.tls_ca.empty()) {
+    if (const char* env = std::getenv("VLMA_TLS_CA"); env && *env) opts.tls_ca = env;
+  }
+  if (opts.tls_cert.empty() != opts.tls_key.empty()) return InvalidArgument("--tls-cert and --tls-key go together");
+  if (opts.tls_ca.empty()) {
+    if (!opts.tls_cert.empty() || !opts.tls_server_name.empty()) {
+      return InvalidArgument("--tls-cert, --tls-key and --tls-server-name need --tls-ca (or $VLMA_TLS_CA)");
+    }
+    return Status::Ok();
+  }
+  VLMA_ASSIGN_OR_RETURN(opts.tls_ca_pem, ReadSmallFile(opts.tls_ca, "--tls-ca"));
+  if (opts.tls_ca_pem.find("-----BEGIN CERTIFICATE-----") == std::string::npos) {
+    return InvalidArgument("--tls-ca: '" + opts.tls_ca + "' holds no PEM certificate");
+  }
+  if (!opts.tls_cert.empty()) {
+    VLMA_ASSIGN_OR_RETURN(opts.tls_cert_pem, ReadSmallFile(opts.tls_cert, "--tls-cert"));
+    VLMA_ASSIGN_OR_RETURN(opts.tls_key_pem, ReadSmallFile(opts.tls_key, "--tls-key"));
+  }
+  return Status::Ok();
+}
+
+}  // namespace
+
 Status FinishRemoteOptions(RemoteOptions& opts) {
   if (!std::isfinite(opts.timeout_s) || opts.timeout_s <= 0) {
     return InvalidArgument("--timeout must be > 0 seconds, got " + std::to_string(opts.timeout_s));
   }
   if (opts.server.empty()) opts.server = DefaultServer();
-  return Status::Ok();
+  VLMA_RETURN_IF_ERROR(ResolveToken(opts));
+  return ResolveTls(opts);
 }
 
 Status ParseCommandLine(CLI::App& app, std::vector<std::string> args) {
@@ -282,6 +360,59 @@ void DefineCreateAssetArgs(CLI::App& app, CreateAssetArgs& a) {
 
 Status CheckCreateAssetArgs(CreateAssetArgs& a) { return ValidateAssetName(a.name); }
 
+// --- access --------------------------------------------------------------------------------
+
+void DefineAuditArgs(CLI::App& app, AuditArgs& a) {
+  app.add_option("--asset", a.asset, "only the events about this asset");
+  app.add_option("--limit", a.limit, "the newest N events (default 50)");
+}
+
+Status CheckAuditArgs(AuditArgs& a) {
+  if (!a.asset.empty()) VLMA_RETURN_IF_ERROR(ValidateAssetName(a.asset));
+  if (a.limit <= 0) return InvalidArgument("--limit must be > 0, got " + std::to_string(a.limit));
+  return Status::Ok();
+}
+
+void DefineTokenArgs(CLI::App& token, TokenArgs& a) {
+  token.require_subcommand(1);
+  CLI::App* create = token.add_subcommand("create", "make a token; its secret is the last line of stdout (shown once)");
+  create->add_option("--name", a.name, "its name (unique among active tokens; letters, digits, . _ -)")->required();
+  create->add_option("--role", a.role, "reader, uploader or admin")->required();
+  create->add_option("--assets", a.assets, "asset names it may see (default: every asset)")->delimiter(',');
+  create->add_option("--expires", a.expires, "lifetime: 90d, 12h, 30m, 45s or never (default never)");
+  create->callback([&a] { a.action = "create"; });
+  token.add_subcommand("list", "every token: name, role, state, times, assets (no secrets)")->callback([&a] {
+    a.action = "list";
+  });
+  CLI::App* revoke = token.add_subcommand("revoke", "revoke the active token of that name");
+  revoke->add_option("NAME", a.name, "the token's name")->required();
+  revoke->callback([&a] { a.action = "revoke"; });
+}
+
+Result<std::int64_t> ParseLifetime(const std::string& text) {
+  if (text == "never") return std::int64_t{0};
+  std::int64_t n = 0;
+  const char* end = text.data() + text.size();
+  auto [p, ec] = std::from_chars(text.data(), end, n);
+  static const std::map<std::string, std::int64_t> kUnits = {{"d", 86400}, {"h", 3600}, {"m", 60}, {"s", 1}};
+  const auto unit = kUnits.find(std::string(p, end));
+  if (text.empty() || ec != std::errc() || n <= 0 || unit == kUnits.end() || n > (std::int64_t{1} << 40)) {
+    return InvalidArgument("--expires must be like 90d, 12h, 30m, 45s or never, got '" + text + "'");
+  }
+  return n * unit->second;
+}
+
+Status CheckTokenArgs(TokenArgs& a) {
+  if (a.action == "create") {
+    if (a.role != "reader" && a.role != "uploader" && a.role != "admin") {
+      return InvalidArgument("--role must be reader, uploader or admin, got '" + a.role + "'");
+    }
+    for (const std::string& asset : a.assets) VLMA_RETURN_IF_ERROR(ValidateAssetName(asset));
+    VLMA_ASSIGN_OR_RETURN(a.ttl_seconds, ParseLifetime(a.expires));
+  }
+  return Status::Ok();
+}
+
 // --- test entry points ------------------------------------------------------------------
 
 Result<UploadArgs> ParseUploadArgs(const std::vector<std::string>& args) {
@@ -304,6 +435,12 @@ Result<ExportArgs> ParseExportArgs(const std::vector<std::string>& args) {
 }
 Result<CreateAssetArgs> ParseCreateAssetArgs(const std::vector<std::string>& args) {
   return ParseWith(args, DefineCreateAssetArgs, CheckCreateAssetArgs);
+}
+Result<AuditArgs> ParseAuditArgs(const std::vector<std::string>& args) {
+  return ParseWith(args, DefineAuditArgs, CheckAuditArgs);
+}
+Result<TokenArgs> ParseTokenArgs(const std::vector<std::string>& args) {
+  return ParseWith(args, DefineTokenArgs, CheckTokenArgs);
 }
 Result<RemoteOptions> ParseRemoteOptions(const std::vector<std::string>& args) {
   return ParseWith(args, AddRemoteOptions, FinishRemoteOptions);

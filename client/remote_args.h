@@ -30,13 +30,25 @@ struct RemoteOptions {
   std::string server;     ///< host:port or unix:/path; empty until FinishRemoteOptions
   bool json = false;      ///< protobuf JSON of the response on stdout
   double timeout_s = 30;  ///< deadline of unary calls, seconds (> 0)
+  std::string token_file;       ///< --token-file: a file holding the API token
+  std::string tls_ca;           ///< --tls-ca / $VLMA_TLS_CA: PEM roots; set = TLS
+  std::string tls_cert, tls_key;  ///< --tls-cert/--tls-key: client certificate (mutual TLS)
+  std::string tls_server_name;  ///< --tls-server-name: the name the server's certificate must carry
+  // Filled by FinishRemoteOptions:
+  std::string token;  ///< the API token (from token_file, else $VLMA_TOKEN); empty: none
+  std::string tls_ca_pem, tls_cert_pem, tls_key_pem;  ///< file contents
 };
 
-/// Adds --server ADDR, --json and --timeout S to `app`, bound to `opts`.
+/// Adds --server ADDR, --json, --timeout S, --token-file F and the --tls-* options to `app`,
+/// bound to `opts`.
 void AddRemoteOptions(CLI::App& app, RemoteOptions& opts);
 /// True when any option AddRemoteOptions added to `app` was given.
 bool RemoteOptionsGiven(const CLI::App& app);
-/// Validates after parsing and fills defaults: server = DefaultServer() when not given.
+/// Validates after parsing and fills defaults: server = DefaultServer() when not given; the
+/// token read from --token-file (else $VLMA_TOKEN; surrounding whitespace dropped; a token
+/// must be printable ASCII without spaces), TLS files read (--tls-ca else $VLMA_TLS_CA).
+/// INVALID_ARGUMENT naming the flag or variable (never the token) when one is unusable.
+/// Reads files: not pure.
 Status FinishRemoteOptions(RemoteOptions& opts);
 
 /// Default server address: $VLMA_SERVER, else 127.0.0.1:50051.
@@ -98,6 +110,18 @@ struct ExportArgs {
 struct CreateAssetArgs {
   std::string name, display_name, description;
 };
+struct AuditArgs {
+  std::string asset;  ///< only events about this asset; empty: all
+  int limit = 50;     ///< newest events shown (> 0)
+};
+struct TokenArgs {
+  std::string action;  ///< "create", "list" or "revoke"
+  std::string name;
+  std::string role;                 ///< create: reader | uploader | admin
+  std::vector<std::string> assets;  ///< create: empty = every asset
+  std::string expires = "never";    ///< create: 90d, 12h, 30m, 45s or never
+  std::int64_t ttl_seconds = 0;     ///< from expires; 0 = never
+};
 
 void DefineUploadArgs(CLI::App& app, UploadArgs& a);
 Status CheckUploadArgs(UploadArgs& a);
@@ -115,6 +139,13 @@ void DefineExportArgs(CLI::App& app, ExportArgs& a);
 Status CheckExportArgs(ExportArgs& a);
 void DefineCreateAssetArgs(CLI::App& app, CreateAssetArgs& a);
 Status CheckCreateAssetArgs(CreateAssetArgs& a);
+void DefineAuditArgs(CLI::App& app, AuditArgs& a);
+Status CheckAuditArgs(AuditArgs& a);
+/// `token` gets the subcommands create, list and revoke; `a.action` is set by the one parsed.
+void DefineTokenArgs(CLI::App& token, TokenArgs& a);
+Status CheckTokenArgs(TokenArgs& a);
+/// "90d", "12h", "30m", "45s" -> seconds; "never" -> 0.
+Result<std::int64_t> ParseLifetime(const std::string& text);
 
 /// Runs `args` (no program or command name) through `app`; CLI11's parse errors become
 /// INVALID_ARGUMENT with its message (which names the flag). --help is INVALID_ARGUMENT too.
@@ -127,6 +158,9 @@ Result<JobsArgs> ParseJobsArgs(const std::vector<std::string>& args);
 Result<HistoryArgs> ParseHistoryArgs(const std::vector<std::string>& args);
 Result<ExportArgs> ParseExportArgs(const std::vector<std::string>& args);
 Result<CreateAssetArgs> ParseCreateAssetArgs(const std::vector<std::string>& args);
+Result<AuditArgs> ParseAuditArgs(const std::vector<std::string>& args);
+/// args start with the action: {"create", "--name", "ci", "--role", "reader"}.
+Result<TokenArgs> ParseTokenArgs(const std::vector<std::string>& args);
 /// Any remote command's shared options among `args` (e.g. {"--json", "--timeout", "5"}).
 Result<RemoteOptions> ParseRemoteOptions(const std::vector<std::string>& args);
 

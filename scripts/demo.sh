@@ -33,6 +33,10 @@ GRPC=$(sed -E 's/.*grpc=([^ ]+).*/\1/' <<< "$LINE")
 HTTP=$(sed -E 's/.*http=([^ ]+).*/\1/' <<< "$LINE")
 echo "$LINE"
 export VLMA_SERVER=$GRPC
+# Every call needs an API token (README "Security"): an uploader token for the demo, made
+# on the data directory and passed to vlma through $VLMA_TOKEN.
+VLMA_TOKEN=$("$BIN/vlma-server" token create --data-dir "$OUT/data" --role uploader --name demo | tail -n 1)
+export VLMA_TOKEN
 VLMA="$BIN/vlma"
 
 echo
@@ -80,7 +84,7 @@ echo
 echo "== who saw the start of visit 3? (REST: GET /v1/assets/bridge/observations)"
 read -r X Y Z < <(awk '!/^#/ && NF { print $2, $3, $4; exit }' "$OUT/visit-2.asset.tum")
 "$VLMA" history --asset bridge --at "$X,$Y,$Z" --radius 5
-curl -s "http://$HTTP/v1/assets/bridge/history" > "$OUT/history.json"
+curl -sf -H "Authorization: Bearer $VLMA_TOKEN" "http://$HTTP/v1/assets/bridge/history" > "$OUT/history.json"
 echo "REST history: $OUT/history.json ($(wc -c < "$OUT/history.json") bytes)"
 
 "$VLMA" plot --out "$OUT/asset.png" --title "asset 'bridge': 3 visits in the asset frame" \

@@ -421,6 +421,84 @@ TEST(RemoteArgs, RemoteOptions) {
   EXPECT_FALSE(d->server.empty());  // $VLMA_SERVER or 127.0.0.1:50051
 }
 
+TEST(RemoteArgs, TokenFromFileOrEnvironment) {
+  TempDir tmp;
+  ::unsetenv("VLMA_TOKEN");
+  ::unsetenv("VLMA_TLS_CA");
+  auto none = ParseRemoteOptions({});
+  ASSERT_TRUE(none.ok()) << none.status().ToString();
+  EXPECT_TRUE(none->token.empty());
+  EXPECT_TRUE(none->tls_ca_pem.empty()) << "no CA: plaintext";
+  const fs::path file = tmp.path() / "token";
+  std::ofstream(file) << "  vlma_secret-1\n\n";
+  auto f = ParseRemoteOptions({"--token-file", file.string()});
+  ASSERT_TRUE(f.ok()) << f.status().ToString();
+  EXPECT_EQ(f->token, "vlma_secret-1") << "surrounding whitespace dropped";
+  ::setenv("VLMA_TOKEN", "vlma_from_env", 1);
+  EXPECT_EQ(ParseRemoteOptions({})->token, "vlma_from_env");
+  EXPECT_EQ(ParseRemoteOptions({"--token-file", file.string()})->token, "vlma_secret-1") << "the flag wins";
+  ::setenv("VLMA_TOKEN", "two words", 1);
+  const Status spaced = ParseRemoteOptions({}).status();
+  EXPECT_NE(spaced.message().find("$VLMA_TOKEN does not hold a token"), std::string::npos) << spaced.message();
+  EXPECT_EQ(spaced.message().find("two words"), std::string::npos) << "a token is never echoed";
+  ::unsetenv("VLMA_TOKEN");
+  const Status missing = ParseRemoteOptions({"--token-file", (tmp.path() / "nope").string()}).status();
+  EXPECT_NE(missing.message().find("--token-file: no such file"), std::string::npos) << missing.message();
+  std::ofstream(tmp.path() / "empty");
+  EXPECT_NE(ParseRemoteOptions({"--token-file", (tmp.path() / "empty").string()}).status().message().find("is empty"),
+            std::string::npos);
+  std::ofstream(tmp.path() / "ctl") << "vlma_a\r\nX-Injected: 1";
+  EXPECT_FALSE(ParseRemoteOptions({"--token-file", (tmp.path() / "ctl").string()}).ok()) << "no header injection";
+}
+
+TEST(RemoteArgs, TlsOptions) {
+  TempDir tmp;
+  ::unsetenv("VLMA_TLS_CA");
+  const fs::path ca = tmp.path() / "ca.pem";
+  std::ofstream(ca) << "-----BEGIN CERTIFICATE-----\nMIIB\n-----END CERTIFICATE-----\n";
+  auto t = ParseRemoteOptions({"--tls-ca", ca.string()});
+  ASSERT_TRUE(t.ok()) << t.status().ToString();
+  EXPECT_NE(t->tls_ca_pem.find("BEGIN CERTIFICATE"), std::string::npos);
+  ::setenv("VLMA_TLS_CA", ca.string().c_str(), 1);
+  EXPECT_FALSE(ParseRemoteOptions({})->tls_ca_pem.empty()) << "$VLMA_TLS_CA";
+  ::unsetenv("VLMA_TLS_CA");
+  std::ofstream(tmp.path() / "junk.pem") << "not a certificate";
+  EXPECT_NE(ParseRemoteOptions({"--tls-ca", (tmp.path() / "junk.pem").string()}).status().message().find(
+                "holds no PEM certificate"),
+            std::string::npos);
+  EXPECT_NE(ParseRemoteOptions({"--tls-cert", ca.string()}).status().message().find("go together"), std::string::npos);
+  EXPECT_NE(ParseRemoteOptions({"--tls-cert", ca.string(), "--tls-key", ca.string()}).status().message().find(
+                "need --tls-ca"),
+            std::string::npos);
+}
+
+TEST(RemoteArgs, AuditAndTokens) {
+  auto a = ParseAuditArgs({"--asset", "bridge", "--limit", "5"});
+  ASSERT_TRUE(a.ok()) << a.status().ToString();
+  EXPECT_EQ(a->asset, "bridge");
+  EXPECT_EQ(a->limit, 5);
+  EXPECT_FALSE(ParseAuditArgs({"--limit", "0"}).ok());
+  EXPECT_FALSE(ParseAuditArgs({"--asset", "Bad Name"}).ok());
+  auto c = ParseTokenArgs({"create", "--name", "ci", "--role", "uploader", "--assets", "a,b", "--expires", "12h"});
+  ASSERT_TRUE(c.ok()) << c.status().ToString();
+  EXPECT_EQ(c->action, "create");
+  EXPECT_EQ(c->assets, (std::vector<std::string>{"a", "b"}));
+  EXPECT_EQ(c->ttl_seconds, 12 * 3600);
+  EXPECT_EQ(ParseTokenArgs({"create", "--name", "x", "--role", "root"}).status().message(),
+            "--role must be reader, uploader or admin, got 'root'");
+  EXPECT_EQ(ParseTokenArgs({"list"})->action, "list");
+  auto r = ParseTokenArgs({"revoke", "ci"});
+  ASSERT_TRUE(r.ok());
+  EXPECT_EQ(r->action, "revoke");
+  EXPECT_EQ(r->name, "ci");
+  EXPECT_FALSE(ParseTokenArgs({}).ok()) << "token needs an action";
+  EXPECT_EQ(*ParseLifetime("90d"), 90 * 86400);
+  EXPECT_EQ(*ParseLifetime("never"), 0);
+  for (const char* bad : {"", "0d", "-1d", "10", "5y", "1.5h", "99999999999999d"}) {
+    EXPECT_FALSE(ParseLifetime(bad).ok()) << bad;
+  }
+}
+
 TEST(RemoteArgs, ParseErrorsNameTheFlag) {
   EXPECT_EQ(ParseJobsArgs({"--session"}).status().message(), "--session: 1 required TEXT missing");
   EXPECT_NE(ParseJobsArgs({"--session", "x"}).status().message().find("--session must be a positive integer id"),
@@ -463,6 +541,20 @@ TEST(Format, Values) {
   EXPECT_EQ(FormatStamp(1714558953123456789), "1714558953.123");
   EXPECT_EQ(FormatStamp(-1500000), "-0.002");
   EXPECT_EQ(ShortEnumName("SESSION_STATE_NO_OVERLAP", "SESSION_STATE_"), "no_overlap");
+}
+
+TEST(Format, PrintableEscapesTerminalControls) {
+  EXPECT_EQ(Printable("Bridge 7 (south) \xc3\xa9t\xc3\xa9"), "Bridge 7 (south) \xc3\xa9t\xc3\xa9") << "UTF-8 kept";
+  EXPECT_EQ(Printable("\x1b]0;pwned\x07\x1b[2J"), "\\x1b]0;pwned\\x07\\x1b[2J");
+  EXPECT_EQ(Printable("a\rb\nc\td"), "a\\x0db\\x0ac\\x09d");
+  EXPECT_EQ(Printable("\xc2\x9b" "31m"), "\\x9b31m") << "C1 CSI";
+  EXPECT_EQ(Printable("abc\xe2\x80\xaetxt.exe"), "abc\\u202etxt.exe") << "bidi override";
+  EXPECT_EQ(Printable("\xff\xc3"), "\\xff\\xc3") << "not UTF-8";
+  EXPECT_EQ(Printable("\xc0\xaf"), "\\xc0\\xaf") << "overlong";
+  EXPECT_EQ(Printable(std::string("a\0b", 3)), "a\\x00b");
+  Table t({{"NAME"}});
+  t.AddRow({"\x1b[31mred"});
+  EXPECT_EQ(t.ToString(), "NAME\n\\x1b[31mred\n") << "tables print names escaped";
 }
 
 TEST(Format, ProgressLines) {

@@ -14,6 +14,10 @@ SCENARIO:
                result
   concurrency  several clients uploading and querying while an alignment runs: no errors, no
                lost data
+  secure       TLS (certificates made by openssl) and tokens through the vlma CLI: --tls-ca /
+               $VLMA_TLS_CA, --token-file / $VLMA_TOKEN, a wrong CA refused, roles (403), vlma
+               token create/list/revoke, vlma audit, display names with terminal escapes
+               printed escaped; HTTPS REST with and without a token
 
 Each scenario simulates its sessions once (vlma-sim) into a temporary directory, starts the
 server on ephemeral loopback ports with a temporary data directory and stops it at the end.
@@ -28,6 +32,7 @@ import os
 import re
 import shutil
 import signal
+import ssl
 import sqlite3
 import subprocess
 import sys
@@ -60,15 +65,18 @@ def check(cond, what):
 # ------------------------------------------------------------------------ server process
 
 class Server:
-    def __init__(self, data_dir):
+    def __init__(self, data_dir, extra_args=(), ca=None):
         self.data_dir = data_dir
+        self.extra_args = list(extra_args)
+        self.ca = ca  # PEM file: the server speaks TLS, trusted through it
         self.proc = None
         self.grpc = self.http = None
+        self.token = None
 
     def start(self):
         self.proc = subprocess.Popen(
             [f"{BIN}/vlma-server", "--data-dir", self.data_dir, "--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0",
-             "--insecure-no-auth"],
+             *self.extra_args],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         deadline = time.time() + 60
         while time.time() < deadline:
@@ -82,6 +90,7 @@ class Server:
                 self.grpc, self.http = m.group(1), m.group(2)
                 threading.Thread(target=self._drain, daemon=True).start()
                 self.wait_healthy()
+                self.token = admin_token(self.data_dir)
                 return self
         raise Failure("vlma-server did not print its listening line within 60 s")
 
@@ -115,12 +124,30 @@ class Server:
         self.proc.wait()
 
 
-def http(method, server, path, body=None, raw=False, timeout=120):
+def admin_token(data_dir):
+    """The admin token of a data directory: made once by `vlma-server token create` (kept in
+    a file beside the archive, as an operator would), read back after a restart."""
+    path = os.path.join(data_dir, "admin.token")
+    if not os.path.exists(path):
+        r = subprocess.run([f"{BIN}/vlma-server", "token", "create", "--data-dir", data_dir, "--role", "admin",
+                            "--name", "integration"], capture_output=True, text=True, timeout=60)
+        check(r.returncode == 0, f"vlma-server token create: exit {r.returncode}\n{r.stdout}\n{r.stderr}")
+        with open(path, "w") as f:
+            f.write(r.stdout.strip().splitlines()[-1] + "\n")
+    with open(path) as f:
+        return f.read().strip()
+
+
+def http(method, server, path, body=None, raw=False, timeout=120, token=True):
     data = None if body is None else json.dumps(body).encode()
-    req = urllib.request.Request(f"http://{server.http}{path}", data=data, method=method,
-                                 headers={"Content-Type": "application/json"})
+    headers = {"Content-Type": "application/json"}
+    if token and server.token:
+        headers["Authorization"] = f"Bearer {server.token}"
+    scheme = "https" if server.ca else "http"
+    req = urllib.request.Request(f"{scheme}://{server.http}{path}", data=data, method=method, headers=headers)
+    context = ssl.create_default_context(cafile=server.ca) if server.ca else None
     try:
-        with urllib.request.urlopen(req, timeout=timeout) as r:
+        with urllib.request.urlopen(req, timeout=timeout, context=context) as r:
             payload = r.read()
             return r.status, (payload.decode() if raw else json.loads(payload or b"{}"))
     except urllib.error.HTTPError as e:
@@ -138,7 +165,8 @@ def ok(method, server, path, body=None):
 
 
 def cli(server, *args, expect=0):
-    r = subprocess.run([f"{BIN}/vlma", "--server", server.grpc, *args], capture_output=True, text=True, timeout=900)
+    r = subprocess.run([f"{BIN}/vlma", "--server", server.grpc, "--token-file", os.path.join(server.data_dir, "admin.token"),
+                        *args], capture_output=True, text=True, timeout=900)
     check(r.returncode == expect, f"vlma {' '.join(args)}: exit {r.returncode} (expected {expect})\n{r.stdout}\n{r.stderr}")
     return r.stdout
 
@@ -457,6 +485,80 @@ def scenario_concurrency(work, dirs):
         srv.stop()
 
 
+def make_certificates(work):
+    """A CA, a server certificate it signed (localhost, 127.0.0.1) and an unrelated CA."""
+    d = os.path.join(work, "tls")
+    os.makedirs(d)
+    ec = "-newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes"
+    with open(os.path.join(d, "san.cnf"), "w") as f:
+        f.write("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
+    script = (f"set -e; openssl req -x509 {ec} -keyout ca.key -out ca.pem -days 2 -subj /CN=vlma-it-ca;"
+              f"openssl req -x509 {ec} -keyout other.key -out other.pem -days 2 -subj /CN=other-ca;"
+              f"openssl req {ec} -keyout server.key -out server.csr -subj /CN=localhost;"
+              "openssl x509 -req -in server.csr -CA ca.pem -CAkey ca.key -CAcreateserial -out server.pem -days 2 "
+              "-extfile san.cnf")
+    r = subprocess.run(["sh", "-c", script], cwd=d, capture_output=True, text=True)
+    check(r.returncode == 0, f"openssl failed: {r.stderr}")
+    return {k: os.path.join(d, k + ".pem") for k in ("ca", "other", "server")} | {"key": os.path.join(d, "server.key")}
+
+
+def vlma(srv, *args, env=None, expect=0):
+    """The vlma binary with exactly these arguments (no token or CA added) and environment."""
+    base = {k: v for k, v in os.environ.items() if not k.startswith("VLMA_")}
+    r = subprocess.run([f"{BIN}/vlma", "--server", srv.grpc, *args], capture_output=True, text=True, timeout=120,
+                       env=base | (env or {}))
+    check(r.returncode == expect,
+          f"vlma {' '.join(args)}: exit {r.returncode} (expected {expect})\n{r.stdout}\n{r.stderr}")
+    return r.stdout + r.stderr
+
+
+def scenario_secure(work, _dirs):
+    certs = make_certificates(work)
+    data = os.path.join(work, "data")
+    srv = Server(data, ["--tls-cert", certs["server"], "--tls-key", certs["key"]], ca=certs["ca"]).start()
+    try:
+        admin = os.path.join(data, "admin.token")
+        ca = ["--tls-ca", certs["ca"]]
+        log("TLS and tokens through the CLI")
+        out = vlma(srv, "assets", *ca, expect=4)
+        check("UNAUTHENTICATED" in out and "--token-file" in out, f"no token: UNAUTHENTICATED with a hint: {out}")
+        vlma(srv, "create-asset", "bridge", "--display-name", "Bridge \x1b[31mred\x1b[0m\x07", *ca,
+             "--token-file", admin)
+        out = vlma(srv, "assets", env={"VLMA_TLS_CA": certs["ca"], "VLMA_TOKEN": srv.token})
+        check("bridge" in out and "\x1b" not in out and "\\x1b[31mred" in out,
+              f"the display name printed with its escapes made visible: {out!r}")
+        out = vlma(srv, "assets", "--tls-ca", certs["other"], "--token-file", admin, "--timeout", "5", expect=4)
+        check("cannot reach" in out, f"a CA that did not sign the server's certificate is refused: {out}")
+        out = vlma(srv, "assets", "--token-file", admin, "--timeout", "5", expect=4)
+        check("cannot reach" in out and "--tls-ca" in out, f"plaintext to a TLS server fails with a hint: {out}")
+        out = vlma(srv, "token", "create", "--name", "reader1", "--role", "reader", "--assets", "bridge", *ca,
+                   "--token-file", admin)
+        reader = out.strip().splitlines()[-1]
+        check(reader.startswith("vlma_"), f"token create prints the secret last: {out}")
+        reader_env = {"VLMA_TLS_CA": certs["ca"], "VLMA_TOKEN": reader}
+        vlma(srv, "sessions", "--asset", "bridge", env=reader_env)
+        out = vlma(srv, "create-asset", "tunnel", env=reader_env, expect=4)
+        check("PERMISSION_DENIED" in out, f"a reader cannot create assets: {out}")
+        out = vlma(srv, "audit", env=reader_env, expect=4)
+        check("PERMISSION_DENIED" in out, f"a reader cannot read the audit log: {out}")
+        out = vlma(srv, "audit", *ca, "--token-file", admin)
+        check("CreateAsset" in out and "reader1" in out and "PERMISSION_DENIED" in out and "integration" in out,
+              f"the audit log names the calls, their tokens and results: {out}")
+        audit = json.loads(vlma(srv, "audit", "--json", "--limit", "2", *ca, "--token-file", admin))
+        check(len(audit.get("events", [])) == 2, f"--limit 2: two events: {audit}")
+        out = vlma(srv, "token", "list", *ca, "--token-file", admin)
+        check("reader1" in out and "integration" in out and reader not in out, f"token list, no secrets: {out}")
+        vlma(srv, "token", "revoke", "reader1", *ca, "--token-file", admin)
+        out = vlma(srv, "assets", env=reader_env, expect=4)
+        check("UNAUTHENTICATED" in out, f"a revoked token is refused: {out}")
+        log("HTTPS REST")
+        code, _ = http("GET", srv, "/v1/assets", token=False)
+        check(code == 401, f"REST without a token: 401, got {code}")
+        check(ok("GET", srv, "/v1/assets")["assets"][0]["name"] == "bridge", "REST with the token over HTTPS")
+    finally:
+        srv.stop()
+
+
 def main():
     for b in ("vlma-server", "vlma", "vlma-sim"):
         if not os.access(os.path.join(BIN, b), os.X_OK):
@@ -465,8 +567,9 @@ def main():
     work = tempfile.mkdtemp(prefix=f"vlma_it_{SCENARIO}_")
     t0 = time.time()
     try:
-        dirs = simulate(work)
-        {"archive": scenario_archive, "crash": scenario_crash, "concurrency": scenario_concurrency}[SCENARIO](work, dirs)
+        dirs = [] if SCENARIO == "secure" else simulate(work)
+        {"archive": scenario_archive, "crash": scenario_crash, "concurrency": scenario_concurrency,
+         "secure": scenario_secure}[SCENARIO](work, dirs)
     except Failure as f:
         print(f"FAIL [{SCENARIO}]: {f}", flush=True)
         return 1
