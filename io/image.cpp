@@ -219,4 +219,36 @@ Result<ImageSize> ProbeImageSize(const std::filesystem::path& path) {
   return DataLoss(src + ": not a PNG or JPEG file (unknown signature)");
 }
 
+Result<ImageSize> VerifyImage(const std::filesystem::path& path, std::int64_t max_pixels) {
+  const std::string src = path.string();
+  VLMA_ASSIGN_OR_RETURN(const ImageSize size, ProbeImageSize(path));
+  const std::int64_t pixels = static_cast<std::int64_t>(size.width) * size.height;
+  if (pixels > max_pixels) {
+    return DataLoss(src + ": image is " + std::to_string(size.width) + "x" + std::to_string(size.height) + " (" +
+                    std::to_string(pixels) + " pixels), more than the limit of " + std::to_string(max_pixels));
+  }
+  VLMA_ASSIGN_OR_RETURN(const std::vector<std::uint8_t> bytes, ReadBytes(path));
+  const bool png = bytes.size() >= 8 && bytes[0] == 0x89;
+  if (png) {
+    static constexpr std::uint8_t kIend[12] = {0, 0, 0, 0, 'I', 'E', 'N', 'D', 0xAE, 0x42, 0x60, 0x82};
+    if (bytes.size() < 8 + 25 + 12 || std::memcmp(bytes.data() + bytes.size() - 12, kIend, 12) != 0) {
+      return DataLoss(src + ": truncated PNG (" + std::to_string(bytes.size()) + " bytes, no IEND chunk at the end)");
+    }
+  } else {
+    size_t end = bytes.size();
+    while (end > 2 && bytes[end - 1] == 0) --end;  // some cameras pad JPEGs with zeros
+    if (end < 4 || bytes[end - 2] != 0xFF || bytes[end - 1] != 0xD9) {
+      return DataLoss(src + ": truncated JPEG (" + std::to_string(bytes.size()) +
+                      " bytes, no end-of-image marker at the end)");
+    }
+  }
+  auto image = DecodeImage(bytes, true);
+  if (!image.ok()) return image.status().WithContext(src);
+  if (image->width != size.width || image->height != size.height) {
+    return DataLoss(src + ": decodes to " + std::to_string(image->width) + "x" + std::to_string(image->height) +
+                    " but its header says " + std::to_string(size.width) + "x" + std::to_string(size.height));
+  }
+  return size;
+}
+
 }  // namespace vlma

@@ -38,5 +38,10 @@ struct ImageSize {
 };
 /// Reads only the header of a PNG or JPEG file. DATA_LOSS if it is neither or is truncated.
 Result<ImageSize> ProbeImageSize(const std::filesystem::path& path);
+/// Checks that a PNG/JPEG file is whole before anyone relies on it: its header
+/// (ProbeImageSize), at most `max_pixels` pixels (checked before decoding: no decompression
+/// bombs), its end (JPEG end-of-image marker, PNG IEND chunk: a cut file has neither) and a
+/// full decode to the header's size. DATA_LOSS naming the file and the problem.
+Result<ImageSize> VerifyImage(const std::filesystem::path& path, std::int64_t max_pixels);
 
 }  // namespace vlma

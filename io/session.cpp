@@ -402,10 +402,16 @@ Result<Session> LoadSession(const std::filesystem::path& root, const SessionLoad
                                               " images (a calibration is required with images)");
   }
   check.CheckSpan(session.images, "images", session.trajectory);
-  if (options.check_image_headers) {
+  if (options.check_image_headers || options.verify_images) {
     std::erase_if(session.images, [&](const StampedFile& f) {
       const std::string file = "images/" + f.path.filename().string();
-      const auto size = ProbeImageSize(f.path);
+      Result<ImageSize> size = options.verify_images ? VerifyImage(f.path, options.max_image_pixels)
+                                                     : ProbeImageSize(f.path);
+      if (size.ok() && static_cast<std::int64_t>(size->width) * size->height > options.max_image_pixels) {
+        size = DataLoss(f.path.string() + ": image is " + std::to_string(size->width) + "x" +
+                        std::to_string(size->height) + ", more than the limit of " +
+                        std::to_string(options.max_image_pixels) + " pixels");
+      }
       if (!size.ok()) {
         check.ErrorFromStatus(file, f.path, size.status());
         return true;

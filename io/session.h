@@ -64,6 +64,10 @@ struct SessionReport {
 struct SessionLoadOptions {
   bool require_images = false;     ///< error if there are no images
   bool check_image_headers = true; ///< read each image's header to compare with calibration
+  /// Decode every image fully (VerifyImage: truncated or undecodable files are errors).
+  /// Slower (every image is decoded once); vlma-server turns it on for uploads.
+  bool verify_images = false;
+  std::int64_t max_image_pixels = 50'000'000;  ///< larger images are errors (with either check)
   bool check_scans = true;         ///< open every scan (catches empty/unreadable files; slower)
   /// Images/scans may lie this far outside the trajectory span before it is an error;
   /// inside the tolerance they are kept and reported as warnings. Seconds.

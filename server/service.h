@@ -56,7 +56,13 @@ struct ServerOptions {
   /// override a few fields per job).
   PipelineOptions pipeline;
   IngestOptions ingest;            ///< ingest.pipeline is replaced by `pipeline`
-  SessionLoadOptions load;         ///< checks of uploaded sessions
+  /// Checks of uploaded sessions: every image decoded (truncated files refused), at most
+  /// 50 MP per image.
+  SessionLoadOptions load = [] {
+    SessionLoadOptions l;
+    l.verify_images = true;
+    return l;
+  }();
   TarReadOptions tar;              ///< upload tar limits (policy: the session layout)
   ArchiveOptions archive;
   std::chrono::milliseconds progress_interval{250};  ///< job progress writes / events

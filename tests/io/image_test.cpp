@@ -134,6 +134,48 @@ TEST(Image, ProbeRejectsDamagedHeaders) {
   EXPECT_EQ(ProbeImageSize(dir / "missing.png").status().code(), StatusCode::kNotFound);
 }
 
+TEST(Image, VerifyRefusesTruncatedAndHugeImages) {
+  TempDir dir;
+  ASSERT_TRUE(WriteImage(dir / "g.png", Gradient(64, 48, 1)).ok());
+  ASSERT_TRUE(WriteImage(dir / "g.jpg", Gradient(64, 48, 3)).ok());
+  const std::string png = test::ReadFile(dir / "g.png");
+  const std::string jpg = test::ReadFile(dir / "g.jpg");
+  ASSERT_TRUE(VerifyImage(dir / "g.png", 1 << 20).ok());
+  auto whole = VerifyImage(dir / "g.jpg", 1 << 20);
+  ASSERT_TRUE(whole.ok()) << whole.status().ToString();
+  EXPECT_EQ(whole->width, 64);
+  WriteFile(dir / "p.jpg", jpg + std::string(16, '\0'));
+  EXPECT_TRUE(VerifyImage(dir / "p.jpg", 1 << 20).ok()) << "zero padding after the end marker is fine";
+  // Cut anywhere after the header: the probe passes, the verification does not.
+  for (const size_t cut : {jpg.size() / 2, jpg.size() - 2, jpg.size() - 1}) {
+    WriteFile(dir / "t.jpg", jpg.substr(0, cut));
+    ASSERT_TRUE(ProbeImageSize(dir / "t.jpg").ok()) << cut;
+    const Status s = VerifyImage(dir / "t.jpg", 1 << 20).status();
+    EXPECT_EQ(s.code(), StatusCode::kDataLoss) << cut;
+    EXPECT_NE(s.message().find("truncated JPEG"), std::string::npos) << s.message();
+  }
+  for (const size_t cut : {size_t{40}, png.size() / 2, png.size() - 1}) {
+    WriteFile(dir / "t.png", png.substr(0, cut));
+    const Status s = VerifyImage(dir / "t.png", 1 << 20).status();
+    EXPECT_EQ(s.code(), StatusCode::kDataLoss) << cut;
+    EXPECT_NE(s.message().find("truncated PNG"), std::string::npos) << s.message();
+  }
+  // The image data damaged but the end intact: the decode catches it.
+  std::string damaged = png;
+  for (size_t i = 41; i < damaged.size() - 12; ++i) damaged[i] = static_cast<char>(0x55);
+  WriteFile(dir / "d.png", damaged);
+  EXPECT_EQ(VerifyImage(dir / "d.png", 1 << 20).status().code(), StatusCode::kDataLoss);
+  // A header declaring 30000 x 30000: refused before anything is decoded.
+  std::string huge = png;
+  const char kSize[8] = {0, 0, 0x75, 0x30, 0, 0, 0x75, 0x30};
+  huge.replace(16, 8, kSize, 8);
+  WriteFile(dir / "huge.png", huge);
+  const Status h = VerifyImage(dir / "huge.png", 50'000'000).status();
+  EXPECT_EQ(h.code(), StatusCode::kDataLoss);
+  EXPECT_NE(h.message().find("30000x30000 (900000000 pixels), more than the limit of 50000000"), std::string::npos)
+      << h.message();
+}
+
 TEST(Image, ReadRejectsUndecodableFiles) {
   TempDir dir;
   ASSERT_TRUE(WriteImage(dir / "g.png", Gradient(20, 10, 3)).ok());
