@@ -11,3 +11,8 @@ vlma_add_test(NAME service_test
 vlma_add_test(NAME access_test
   SOURCES access_test.cpp
   LIBS vlma_service vlma_sim vlma_transport vlma_align vlma_io vlma_core PkgConfig::CPPHTTPLIB)
+# The bad-input table: every row of docs/bad_inputs.md is one test (the test reads it).
+vlma_add_test(NAME bad_input_test
+  SOURCES bad_input_test.cpp
+  LIBS vlma_service vlma_client_util vlma_sim vlma_transport vlma_io vlma_core PkgConfig::CPPHTTPLIB)
+target_compile_definitions(bad_input_test PRIVATE VLMA_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
