@@ -5,7 +5,9 @@ REST/JSON (standard library only).
   server_integration.py BIN_DIR SCENARIO
 
 SCENARIO:
-  archive      upload 3 chained bridge sessions (CLI and REST), align them, query history and
+  archive      upload 3 chained bridge sessions (CLI and REST), align them (a vlma-server backup
+               taken during an alignment and one after it, each restored into a new data
+               directory and served: identical history), query history and
                a point's observers, export, restart the server, query again: identical answers;
                /healthz, /metrics; bad inputs answered with clear errors and nothing stored
   crash        SIGKILL during an upload and during an alignment: after restart the archive
@@ -136,6 +138,41 @@ def admin_token(data_dir):
             f.write(r.stdout.strip().splitlines()[-1] + "\n")
     with open(path) as f:
         return f.read().strip()
+
+
+def backup(data_dir, out):
+    """vlma-server backup of a live data directory; returns the backup file."""
+    r = subprocess.run([f"{BIN}/vlma-server", "backup", "--data-dir", data_dir, "--out", out],
+                       capture_output=True, text=True, timeout=600)
+    check(r.returncode == 0, f"vlma-server backup: exit {r.returncode}\n{r.stdout}\n{r.stderr}")
+    return out
+
+
+def restore(data_dir, backup_file, new_dir):
+    """vlma-server restore into new_dir, then a server on it (the same admin token: tokens
+    are part of the archive)."""
+    r = subprocess.run([f"{BIN}/vlma-server", "restore", backup_file, "--data-dir", new_dir],
+                       capture_output=True, text=True, timeout=600)
+    check(r.returncode == 0, f"vlma-server restore: exit {r.returncode}\n{r.stdout}\n{r.stderr}")
+    shutil.copy(os.path.join(data_dir, "admin.token"), os.path.join(new_dir, "admin.token"))
+    r = subprocess.run([f"{BIN}/vlma-server", "check", "--data-dir", new_dir, "--full"],
+                       capture_output=True, text=True, timeout=600)
+    check(r.returncode == 0, f"vlma-server check --full of the restored archive: exit {r.returncode}\n{r.stdout}{r.stderr}")
+    return Server(new_dir).start()
+
+
+def check_finds_damage(backup_file, work):
+    """vlma-server check --full of a copy with a damaged page fails and says so."""
+    d = os.path.join(work, "damaged")
+    os.makedirs(d)
+    shutil.copy(backup_file, os.path.join(d, "archive.db"))
+    with open(os.path.join(d, "archive.db"), "r+b") as f:
+        size = f.seek(0, 2)
+        f.seek(size // 2)
+        f.write(b"\xff" * 8192)
+    r = subprocess.run([f"{BIN}/vlma-server", "check", "--data-dir", d, "--full"], capture_output=True, text=True,
+                       timeout=600)
+    check(r.returncode != 0 and (r.stdout + r.stderr).strip(), f"check of a damaged archive: exit {r.returncode}")
 
 
 def http(method, server, path, body=None, raw=False, timeout=120, token=True):
@@ -312,9 +349,33 @@ def scenario_archive(work, dirs):
         log("align session 1 (CLI, waits) and session 2 (REST job)")
         cli(srv, "align", str(ids[1]))
         check(ok("GET", srv, f"/v1/sessions/{ids[1]}")["state"] == "SESSION_STATE_ALIGNED", "session 1 aligned")
+        history_before = ok("GET", srv, "/v1/assets/bridge/history")
         job = ok("POST", srv, f"/v1/sessions/{ids[2]}:align", {})
+        log("backup while session 2 aligns (vlma-server backup on the live data directory)")
+        while ok("GET", srv, f"/v1/jobs/{job['jobId']}")["state"] == "JOB_STATE_QUEUED":
+            time.sleep(0.1)
+        during = backup(data, os.path.join(work, "during.db"))
+        running = ok("GET", srv, f"/v1/jobs/{job['jobId']}")["state"] == "JOB_STATE_RUNNING"
         job = wait_job(srv, job["jobId"])
         check(job["state"] == "JOB_STATE_SUCCEEDED", f"session 2 job: {job}")
+        restored = restore(data, during, os.path.join(work, "restored-during"))
+        try:
+            if running:  # taken mid-alignment: the archive as it was before the job's commit
+                check(ok("GET", restored, "/v1/assets/bridge/history") == history_before,
+                      "the backup taken during the alignment restores the history of that moment")
+            else:
+                log("(the alignment ended before the backup finished: its history is compared after the job)")
+            check(session_ids(restored, "bridge") == sorted(ids), "the restored archive lists every session")
+        finally:
+            restored.stop()
+        after = backup(data, os.path.join(work, "after.db"))
+        check_finds_damage(after, work)
+        restored = restore(data, after, os.path.join(work, "restored-after"))
+        try:
+            check(ok("GET", restored, "/v1/assets/bridge/history") == ok("GET", srv, "/v1/assets/bridge/history"),
+                  "a backup restores an identical history")
+        finally:
+            restored.stop()
         s2 = ok("GET", srv, f"/v1/sessions/{ids[2]}")
         check(s2["state"] == "SESSION_STATE_ALIGNED", f"session 2 (overlapping only session 1) aligned: {s2}")
         al2 = ok("GET", srv, f"/v1/sessions/{ids[2]}/alignment")
