@@ -21,8 +21,7 @@ echo "== simulating 3 visits of the bridge scene (${DURATION} s each; visit k ov
 
 echo
 echo "== starting vlma-server (archive in $OUT/data, loopback, ephemeral ports)"
-# --insecure-no-auth (refused beyond loopback): the vlma CLI of this demo sends no token.
-"$BIN/vlma-server" --data-dir "$OUT/data" --grpc 127.0.0.1:0 --http 127.0.0.1:0 --insecure-no-auth > "$OUT/server.log" 2>&1 &
+"$BIN/vlma-server" --data-dir "$OUT/data" --grpc 127.0.0.1:0 --http 127.0.0.1:0 > "$OUT/server.log" 2>&1 &
 SERVER_PID=$!
 trap 'kill $SERVER_PID 2>/dev/null || true; wait $SERVER_PID 2>/dev/null || true' EXIT
 for _ in $(seq 100); do
@@ -34,6 +33,10 @@ GRPC=$(sed -E 's/.*grpc=([^ ]+).*/\1/' <<< "$LINE")
 HTTP=$(sed -E 's/.*http=([^ ]+).*/\1/' <<< "$LINE")
 echo "$LINE"
 export VLMA_SERVER=$GRPC
+# Every call needs an API token (README "Security"): an uploader token for the demo, made
+# on the data directory and passed to vlma through $VLMA_TOKEN.
+VLMA_TOKEN=$("$BIN/vlma-server" token create --data-dir "$OUT/data" --role uploader --name demo | tail -n 1)
+export VLMA_TOKEN
 VLMA="$BIN/vlma"
 
 echo
@@ -82,7 +85,7 @@ echo
 echo "== who saw the start of visit 3? (REST: GET /v1/assets/bridge/observations)"
 read -r X Y Z < <(awk '!/^#/ && NF { print $2, $3, $4; exit }' "$OUT/visit-2.asset.tum")
 "$VLMA" history --asset bridge --at "$X,$Y,$Z" --radius 5
-curl -s "http://$HTTP/v1/assets/bridge/history" > "$OUT/history.json"
+curl -sf -H "Authorization: Bearer $VLMA_TOKEN" "http://$HTTP/v1/assets/bridge/history" > "$OUT/history.json"
 echo "REST history: $OUT/history.json ($(wc -c < "$OUT/history.json") bytes)"
 
 "$VLMA" plot --out "$OUT/asset.png" --title "asset 'bridge': 3 visits in the asset frame" \
@@ -91,7 +94,8 @@ echo "archive: $(du -sh "$OUT/data" | cut -f1) in $OUT/data"
 
 echo
 echo "== the archive in a browser: http://$HTTP/ (the asset: http://$HTTP/#/assets/bridge)"
-if /usr/bin/python3 scripts/page_screenshot.py "http://$HTTP/#/assets/bridge" "$OUT/asset-page.png"; then
+printf "%s\n" "$VLMA_TOKEN" > "$OUT/demo.token"
+if /usr/bin/python3 scripts/page_screenshot.py "http://$HTTP/#/assets/bridge" "$OUT/asset-page.png" --token-file "$OUT/demo.token"; then
   echo "screenshot of the asset page: $OUT/asset-page.png"
 else
   echo "(no screenshot of the asset page: see the message above)"

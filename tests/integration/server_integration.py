@@ -5,7 +5,9 @@ REST/JSON (standard library only).
   server_integration.py BIN_DIR SCENARIO
 
 SCENARIO:
-  archive      upload 3 chained bridge sessions (CLI and REST), align them, query history and
+  archive      upload 3 chained bridge sessions (CLI and REST), align them (a vlma-server backup
+               taken during an alignment and one after it, each restored into a new data
+               directory and served: identical history), query history and
                a point's observers, export, restart the server, query again: identical answers;
                /healthz, /metrics; bad inputs answered with clear errors and nothing stored
   crash        SIGKILL during an upload and during an alignment: after restart the archive
@@ -14,6 +16,10 @@ SCENARIO:
                result
   concurrency  several clients uploading and querying while an alignment runs: no errors, no
                lost data
+  secure       TLS (certificates made by openssl) and tokens through the vlma CLI: --tls-ca /
+               $VLMA_TLS_CA, --token-file / $VLMA_TOKEN, a wrong CA refused, roles (403), vlma
+               token create/list/revoke, vlma audit, display names with terminal escapes
+               printed escaped; HTTPS REST with and without a token
 
 Each scenario simulates its sessions once (vlma-sim) into a temporary directory, starts the
 server on ephemeral loopback ports with a temporary data directory and stops it at the end.
@@ -28,6 +34,7 @@ import os
 import re
 import shutil
 import signal
+import ssl
 import sqlite3
 import subprocess
 import sys
@@ -60,15 +67,18 @@ def check(cond, what):
 # ------------------------------------------------------------------------ server process
 
 class Server:
-    def __init__(self, data_dir):
+    def __init__(self, data_dir, extra_args=(), ca=None):
         self.data_dir = data_dir
+        self.extra_args = list(extra_args)
+        self.ca = ca  # PEM file: the server speaks TLS, trusted through it
         self.proc = None
         self.grpc = self.http = None
+        self.token = None
 
     def start(self):
         self.proc = subprocess.Popen(
             [f"{BIN}/vlma-server", "--data-dir", self.data_dir, "--grpc", "127.0.0.1:0", "--http", "127.0.0.1:0",
-             "--insecure-no-auth"],
+             *self.extra_args],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         deadline = time.time() + 60
         while time.time() < deadline:
@@ -82,6 +92,7 @@ class Server:
                 self.grpc, self.http = m.group(1), m.group(2)
                 threading.Thread(target=self._drain, daemon=True).start()
                 self.wait_healthy()
+                self.token = admin_token(self.data_dir)
                 return self
         raise Failure("vlma-server did not print its listening line within 60 s")
 
@@ -115,12 +126,65 @@ class Server:
         self.proc.wait()
 
 
-def http(method, server, path, body=None, raw=False, timeout=120):
+def admin_token(data_dir):
+    """The admin token of a data directory: made once by `vlma-server token create` (kept in
+    a file beside the archive, as an operator would), read back after a restart."""
+    path = os.path.join(data_dir, "admin.token")
+    if not os.path.exists(path):
+        r = subprocess.run([f"{BIN}/vlma-server", "token", "create", "--data-dir", data_dir, "--role", "admin",
+                            "--name", "integration"], capture_output=True, text=True, timeout=60)
+        check(r.returncode == 0, f"vlma-server token create: exit {r.returncode}\n{r.stdout}\n{r.stderr}")
+        with open(path, "w") as f:
+            f.write(r.stdout.strip().splitlines()[-1] + "\n")
+    with open(path) as f:
+        return f.read().strip()
+
+
+def backup(data_dir, out):
+    """vlma-server backup of a live data directory; returns the backup file."""
+    r = subprocess.run([f"{BIN}/vlma-server", "backup", "--data-dir", data_dir, "--out", out],
+                       capture_output=True, text=True, timeout=600)
+    check(r.returncode == 0, f"vlma-server backup: exit {r.returncode}\n{r.stdout}\n{r.stderr}")
+    return out
+
+
+def restore(data_dir, backup_file, new_dir):
+    """vlma-server restore into new_dir, then a server on it (the same admin token: tokens
+    are part of the archive)."""
+    r = subprocess.run([f"{BIN}/vlma-server", "restore", backup_file, "--data-dir", new_dir],
+                       capture_output=True, text=True, timeout=600)
+    check(r.returncode == 0, f"vlma-server restore: exit {r.returncode}\n{r.stdout}\n{r.stderr}")
+    shutil.copy(os.path.join(data_dir, "admin.token"), os.path.join(new_dir, "admin.token"))
+    r = subprocess.run([f"{BIN}/vlma-server", "check", "--data-dir", new_dir, "--full"],
+                       capture_output=True, text=True, timeout=600)
+    check(r.returncode == 0, f"vlma-server check --full of the restored archive: exit {r.returncode}\n{r.stdout}{r.stderr}")
+    return Server(new_dir).start()
+
+
+def check_finds_damage(backup_file, work):
+    """vlma-server check --full of a copy with a damaged page fails and says so."""
+    d = os.path.join(work, "damaged")
+    os.makedirs(d)
+    shutil.copy(backup_file, os.path.join(d, "archive.db"))
+    with open(os.path.join(d, "archive.db"), "r+b") as f:
+        size = f.seek(0, 2)
+        f.seek(size // 2)
+        f.write(b"\xff" * 8192)
+    r = subprocess.run([f"{BIN}/vlma-server", "check", "--data-dir", d, "--full"], capture_output=True, text=True,
+                       timeout=600)
+    check(r.returncode != 0 and (r.stdout + r.stderr).strip(), f"check of a damaged archive: exit {r.returncode}")
+
+
+def http(method, server, path, body=None, raw=False, timeout=120, token=True):
     data = None if body is None else json.dumps(body).encode()
-    req = urllib.request.Request(f"http://{server.http}{path}", data=data, method=method,
-                                 headers={"Content-Type": "application/json"})
+    headers = {"Content-Type": "application/json"}
+    if token and server.token:
+        headers["Authorization"] = f"Bearer {server.token}"
+    scheme = "https" if server.ca else "http"
+    req = urllib.request.Request(f"{scheme}://{server.http}{path}", data=data, method=method, headers=headers)
+    context = ssl.create_default_context(cafile=server.ca) if server.ca else None
     try:
-        with urllib.request.urlopen(req, timeout=timeout) as r:
+        with urllib.request.urlopen(req, timeout=timeout, context=context) as r:
             payload = r.read()
             return r.status, (payload.decode() if raw else json.loads(payload or b"{}"))
     except urllib.error.HTTPError as e:
@@ -138,7 +202,8 @@ def ok(method, server, path, body=None):
 
 
 def cli(server, *args, expect=0):
-    r = subprocess.run([f"{BIN}/vlma", "--server", server.grpc, *args], capture_output=True, text=True, timeout=900)
+    r = subprocess.run([f"{BIN}/vlma", "--server", server.grpc, "--token-file", os.path.join(server.data_dir, "admin.token"),
+                        *args], capture_output=True, text=True, timeout=900)
     check(r.returncode == expect, f"vlma {' '.join(args)}: exit {r.returncode} (expected {expect})\n{r.stdout}\n{r.stderr}")
     return r.stdout
 
@@ -284,9 +349,33 @@ def scenario_archive(work, dirs):
         log("align session 1 (CLI, waits) and session 2 (REST job)")
         cli(srv, "align", str(ids[1]))
         check(ok("GET", srv, f"/v1/sessions/{ids[1]}")["state"] == "SESSION_STATE_ALIGNED", "session 1 aligned")
+        history_before = ok("GET", srv, "/v1/assets/bridge/history")
         job = ok("POST", srv, f"/v1/sessions/{ids[2]}:align", {})
+        log("backup while session 2 aligns (vlma-server backup on the live data directory)")
+        while ok("GET", srv, f"/v1/jobs/{job['jobId']}")["state"] == "JOB_STATE_QUEUED":
+            time.sleep(0.1)
+        during = backup(data, os.path.join(work, "during.db"))
+        running = ok("GET", srv, f"/v1/jobs/{job['jobId']}")["state"] == "JOB_STATE_RUNNING"
         job = wait_job(srv, job["jobId"])
         check(job["state"] == "JOB_STATE_SUCCEEDED", f"session 2 job: {job}")
+        restored = restore(data, during, os.path.join(work, "restored-during"))
+        try:
+            if running:  # taken mid-alignment: the archive as it was before the job's commit
+                check(ok("GET", restored, "/v1/assets/bridge/history") == history_before,
+                      "the backup taken during the alignment restores the history of that moment")
+            else:
+                log("(the alignment ended before the backup finished: its history is compared after the job)")
+            check(session_ids(restored, "bridge") == sorted(ids), "the restored archive lists every session")
+        finally:
+            restored.stop()
+        after = backup(data, os.path.join(work, "after.db"))
+        check_finds_damage(after, work)
+        restored = restore(data, after, os.path.join(work, "restored-after"))
+        try:
+            check(ok("GET", restored, "/v1/assets/bridge/history") == ok("GET", srv, "/v1/assets/bridge/history"),
+                  "a backup restores an identical history")
+        finally:
+            restored.stop()
         s2 = ok("GET", srv, f"/v1/sessions/{ids[2]}")
         check(s2["state"] == "SESSION_STATE_ALIGNED", f"session 2 (overlapping only session 1) aligned: {s2}")
         al2 = ok("GET", srv, f"/v1/sessions/{ids[2]}/alignment")
@@ -457,6 +546,80 @@ def scenario_concurrency(work, dirs):
         srv.stop()
 
 
+def make_certificates(work):
+    """A CA, a server certificate it signed (localhost, 127.0.0.1) and an unrelated CA."""
+    d = os.path.join(work, "tls")
+    os.makedirs(d)
+    ec = "-newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes"
+    with open(os.path.join(d, "san.cnf"), "w") as f:
+        f.write("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
+    script = (f"set -e; openssl req -x509 {ec} -keyout ca.key -out ca.pem -days 2 -subj /CN=vlma-it-ca;"
+              f"openssl req -x509 {ec} -keyout other.key -out other.pem -days 2 -subj /CN=other-ca;"
+              f"openssl req {ec} -keyout server.key -out server.csr -subj /CN=localhost;"
+              "openssl x509 -req -in server.csr -CA ca.pem -CAkey ca.key -CAcreateserial -out server.pem -days 2 "
+              "-extfile san.cnf")
+    r = subprocess.run(["sh", "-c", script], cwd=d, capture_output=True, text=True)
+    check(r.returncode == 0, f"openssl failed: {r.stderr}")
+    return {k: os.path.join(d, k + ".pem") for k in ("ca", "other", "server")} | {"key": os.path.join(d, "server.key")}
+
+
+def vlma(srv, *args, env=None, expect=0):
+    """The vlma binary with exactly these arguments (no token or CA added) and environment."""
+    base = {k: v for k, v in os.environ.items() if not k.startswith("VLMA_")}
+    r = subprocess.run([f"{BIN}/vlma", "--server", srv.grpc, *args], capture_output=True, text=True, timeout=120,
+                       env=base | (env or {}))
+    check(r.returncode == expect,
+          f"vlma {' '.join(args)}: exit {r.returncode} (expected {expect})\n{r.stdout}\n{r.stderr}")
+    return r.stdout + r.stderr
+
+
+def scenario_secure(work, _dirs):
+    certs = make_certificates(work)
+    data = os.path.join(work, "data")
+    srv = Server(data, ["--tls-cert", certs["server"], "--tls-key", certs["key"]], ca=certs["ca"]).start()
+    try:
+        admin = os.path.join(data, "admin.token")
+        ca = ["--tls-ca", certs["ca"]]
+        log("TLS and tokens through the CLI")
+        out = vlma(srv, "assets", *ca, expect=4)
+        check("UNAUTHENTICATED" in out and "--token-file" in out, f"no token: UNAUTHENTICATED with a hint: {out}")
+        vlma(srv, "create-asset", "bridge", "--display-name", "Bridge \x1b[31mred\x1b[0m\x07", *ca,
+             "--token-file", admin)
+        out = vlma(srv, "assets", env={"VLMA_TLS_CA": certs["ca"], "VLMA_TOKEN": srv.token})
+        check("bridge" in out and "\x1b" not in out and "\\x1b[31mred" in out,
+              f"the display name printed with its escapes made visible: {out!r}")
+        out = vlma(srv, "assets", "--tls-ca", certs["other"], "--token-file", admin, "--timeout", "5", expect=4)
+        check("cannot reach" in out, f"a CA that did not sign the server's certificate is refused: {out}")
+        out = vlma(srv, "assets", "--token-file", admin, "--timeout", "5", expect=4)
+        check("cannot reach" in out and "--tls-ca" in out, f"plaintext to a TLS server fails with a hint: {out}")
+        out = vlma(srv, "token", "create", "--name", "reader1", "--role", "reader", "--assets", "bridge", *ca,
+                   "--token-file", admin)
+        reader = out.strip().splitlines()[-1]
+        check(reader.startswith("vlma_"), f"token create prints the secret last: {out}")
+        reader_env = {"VLMA_TLS_CA": certs["ca"], "VLMA_TOKEN": reader}
+        vlma(srv, "sessions", "--asset", "bridge", env=reader_env)
+        out = vlma(srv, "create-asset", "tunnel", env=reader_env, expect=4)
+        check("PERMISSION_DENIED" in out, f"a reader cannot create assets: {out}")
+        out = vlma(srv, "audit", env=reader_env, expect=4)
+        check("PERMISSION_DENIED" in out, f"a reader cannot read the audit log: {out}")
+        out = vlma(srv, "audit", *ca, "--token-file", admin)
+        check("CreateAsset" in out and "reader1" in out and "PERMISSION_DENIED" in out and "integration" in out,
+              f"the audit log names the calls, their tokens and results: {out}")
+        audit = json.loads(vlma(srv, "audit", "--json", "--limit", "2", *ca, "--token-file", admin))
+        check(len(audit.get("events", [])) == 2, f"--limit 2: two events: {audit}")
+        out = vlma(srv, "token", "list", *ca, "--token-file", admin)
+        check("reader1" in out and "integration" in out and reader not in out, f"token list, no secrets: {out}")
+        vlma(srv, "token", "revoke", "reader1", *ca, "--token-file", admin)
+        out = vlma(srv, "assets", env=reader_env, expect=4)
+        check("UNAUTHENTICATED" in out, f"a revoked token is refused: {out}")
+        log("HTTPS REST")
+        code, _ = http("GET", srv, "/v1/assets", token=False)
+        check(code == 401, f"REST without a token: 401, got {code}")
+        check(ok("GET", srv, "/v1/assets")["assets"][0]["name"] == "bridge", "REST with the token over HTTPS")
+    finally:
+        srv.stop()
+
+
 def main():
     for b in ("vlma-server", "vlma", "vlma-sim"):
         if not os.access(os.path.join(BIN, b), os.X_OK):
@@ -465,8 +628,9 @@ def main():
     work = tempfile.mkdtemp(prefix=f"vlma_it_{SCENARIO}_")
     t0 = time.time()
     try:
-        dirs = simulate(work)
-        {"archive": scenario_archive, "crash": scenario_crash, "concurrency": scenario_concurrency}[SCENARIO](work, dirs)
+        dirs = [] if SCENARIO == "secure" else simulate(work)
+        {"archive": scenario_archive, "crash": scenario_crash, "concurrency": scenario_concurrency,
+         "secure": scenario_secure}[SCENARIO](work, dirs)
     except Failure as f:
         print(f"FAIL [{SCENARIO}]: {f}", flush=True)
         return 1
