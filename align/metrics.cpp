@@ -312,9 +312,11 @@ Result<ApeStats> ComputeApe(const Trajectory& estimate, const Trajectory& refere
 namespace {
 
 /// Reference samples with both an estimate and a truth pose: true positions (for the
-/// KD-tree) and the local correction C = T_refworld_ref_est * inv(T_asset_ref_true).
+/// KD-tree), their stamps (in time order) and the local correction
+/// C = T_refworld_ref_est * inv(T_asset_ref_true).
 struct ReferenceCorrections {
   std::vector<Eigen::Vector3d> true_positions;
+  std::vector<TimeNs> stamps;
   std::vector<Pose> corrections;
 };
 
@@ -325,6 +327,7 @@ ReferenceCorrections PairReference(const Trajectory& estimate, const Trajectory&
     size_t j = 0;
     if (!NearestWithin(truth, estimate.stamps[k], tol, &j)) continue;
     out.true_positions.push_back(truth.poses[j].translation());
+    out.stamps.push_back(estimate.stamps[k]);
     out.corrections.push_back(estimate.poses[k] * truth.poses[j].inverse());
   }
   return out;
@@ -335,7 +338,52 @@ Status CheckAlignedAteOptions(const AlignedAteOptions& o) {
   if (std::isnan(o.max_distance) || o.max_distance <= 0.0) {
     return InvalidArgument("max_distance must be > 0, got " + std::to_string(o.max_distance));
   }
+  if (!std::isfinite(o.pass_margin_m) || o.pass_margin_m < 0.0) {
+    return InvalidArgument("pass_margin_m must be finite and >= 0, got " + std::to_string(o.pass_margin_m));
+  }
+  if (!std::isfinite(o.pass_min_gap_s) || o.pass_min_gap_s <= 0.0) {
+    return InvalidArgument("pass_min_gap_s must be finite and > 0, got " + std::to_string(o.pass_min_gap_s));
+  }
+  if (!std::isfinite(o.ambiguity_tolerance_m) || o.ambiguity_tolerance_m <= 0.0) {
+    return InvalidArgument("ambiguity_tolerance_m must be finite and > 0, got " +
+                           std::to_string(o.ambiguity_tolerance_m));
+  }
   return Status::Ok();
+}
+
+double RotationErrorDeg(const Pose& a, const Pose& b) {
+  const Eigen::AngleAxisd d(Eigen::Matrix3d(a.linear().transpose() * b.linear()));
+  return std::abs(d.angle()) * 180.0 / std::numbers::pi;
+}
+
+/// For each pass of the reference near p (samples within `radius`, split at time gaps), the
+/// index of its sample nearest p; `hits` is scratch.
+std::vector<size_t> PassSamples(const KdTree& tree, const ReferenceCorrections& ref, const Eigen::Vector3d& origin,
+                                const Eigen::Vector3d& p, double radius, TimeNs min_gap,
+                                std::vector<Neighbor>* hits) {
+  tree.RadiusSearch((p - origin).cast<float>(), static_cast<float>(radius * (1.0 + 1e-6) + 1e-6), hits);
+  std::vector<std::uint32_t> idx;
+  idx.reserve(hits->size());
+  for (const Neighbor& n : *hits) idx.push_back(n.index);
+  std::sort(idx.begin(), idx.end());  // reference samples are in time order
+  std::vector<size_t> best;
+  double best_d = 0.0;
+  for (size_t k = 0; k < idx.size(); ++k) {
+    const double d = (ref.true_positions[idx[k]] - p).norm();
+    const bool new_pass = k == 0 || ref.stamps[idx[k]] - ref.stamps[idx[k - 1]] > min_gap;
+    if (new_pass) {
+      best.push_back(idx[k]);
+      best_d = d;
+    } else if (d < best_d) {
+      best.back() = idx[k];
+      best_d = d;
+    }
+  }
+  return best;
+}
+
+ApeStats StatsOrEmpty(const std::vector<double>& errors) {
+  return errors.empty() ? ApeStats{} : ErrorStats(errors, "reference_local");
 }
 
 }  // namespace
@@ -365,9 +413,11 @@ Result<AlignedAteStats> ComputeAlignedAte(const Trajectory& aligned_target,
   centred.reserve(ref.true_positions.size());
   for (const Eigen::Vector3d& p : ref.true_positions) centred.push_back((p - origin).cast<float>());
   const KdTree tree(std::move(centred));
+  const auto min_gap = static_cast<TimeNs>(std::llround(options.pass_min_gap_s * 1e9));
 
   AlignedAteStats out;
-  std::vector<double> errors;
+  std::vector<double> errors, unambiguous, ambiguous, nearest, rotations;
+  std::vector<Neighbor> hits;
   for (size_t i = 0; i < aligned_target.size(); ++i) {
     size_t truth_index = 0;
     if (!NearestWithin(target_truth, aligned_target.stamps[i], tol, &truth_index)) {
@@ -375,16 +425,43 @@ Result<AlignedAteStats> ComputeAlignedAte(const Trajectory& aligned_target,
       continue;
     }
     const Pose& T_asset_target = target_truth.poses[truth_index];
+    const Eigen::Vector3d p = T_asset_target.translation();
     std::uint32_t j = 0;
     float sq = 0.0f;
-    tree.NearestSearch((T_asset_target.translation() - origin).cast<float>(), &j, &sq);
-    if ((T_asset_target.translation() - ref.true_positions[j]).norm() > options.max_distance) {
+    tree.NearestSearch((p - origin).cast<float>(), &j, &sq);
+    const double d0 = (p - ref.true_positions[j]).norm();
+    if (d0 > options.max_distance) {
       ++out.skipped_far;
       continue;
     }
-    const Pose truth = ref.corrections[j] * T_asset_target;
-    errors.push_back((aligned_target.poses[i].translation() - truth.translation()).norm());
-    out.error_stamps.push_back(aligned_target.stamps[i]);
+    std::vector<size_t> passes = PassSamples(tree, ref, origin, p, d0 + options.pass_margin_m, min_gap, &hits);
+    if (std::find(passes.begin(), passes.end(), j) == passes.end()) passes.push_back(j);  // float rounding
+    const Pose& aligned = aligned_target.poses[i];
+    AtePose e;
+    e.stamp = aligned_target.stamps[i];
+    e.reference_distance_m = d0;
+    e.passes = static_cast<int>(passes.size());
+    e.error_m = std::numeric_limits<double>::infinity();
+    std::vector<Eigen::Vector3d> truths;
+    for (size_t k : passes) {
+      const Pose truth = ref.corrections[k] * T_asset_target;
+      const double err = (aligned.translation() - truth.translation()).norm();
+      truths.push_back(truth.translation());
+      if (k == j) e.nearest_pass_error_m = err;
+      if (err < e.error_m) {
+        e.error_m = err;
+        e.rotation_error_deg = RotationErrorDeg(aligned, truth);
+      }
+    }
+    for (size_t a = 0; a < truths.size(); ++a) {
+      for (size_t b = a + 1; b < truths.size(); ++b) e.pass_spread_m = std::max(e.pass_spread_m, (truths[a] - truths[b]).norm());
+    }
+    e.ambiguous = e.pass_spread_m > options.ambiguity_tolerance_m;
+    errors.push_back(e.error_m);
+    nearest.push_back(e.nearest_pass_error_m);
+    rotations.push_back(e.rotation_error_deg);
+    (e.ambiguous ? ambiguous : unambiguous).push_back(e.error_m);
+    out.poses.push_back(e);
   }
   if (errors.empty()) {
     return InvalidArgument("aligned ATE: no aligned target pose evaluated (" +
@@ -393,8 +470,14 @@ Result<AlignedAteStats> ComputeAlignedAte(const Trajectory& aligned_target,
                            std::to_string(out.skipped_unpaired) +
                            " without target truth within tolerance)");
   }
-  out.errors = errors;
   static_cast<ApeStats&>(out) = ErrorStats(errors, "reference_local");
+  out.unambiguous = StatsOrEmpty(unambiguous);
+  out.ambiguous = StatsOrEmpty(ambiguous);
+  out.nearest_pass = StatsOrEmpty(nearest);
+  out.ambiguous_poses = ambiguous.size();
+  const ApeStats rot = ErrorStats(rotations, "");
+  out.rotation_rmse_deg = rot.rmse;
+  out.rotation_max_deg = rot.max;
   out.reference_pairs = ref.corrections.size();
   return out;
 }

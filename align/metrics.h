@@ -124,16 +124,42 @@ struct AlignedAteOptions {
   /// Seconds, inclusive. Tolerance for pairing by nearest stamp: aligned target with target
   /// truth, and reference estimate with reference truth. Finite and >= 0.
   double max_time_difference_s = 0.01;
+  /// Metres, >= 0. A reference pass counts for a target pose when its nearest sample is
+  /// within (distance to the nearest reference sample + pass_margin_m) of the pose.
+  double pass_margin_m = 1.0;
+  /// Seconds, > 0. Reference samples near a pose that are more than this apart in time
+  /// belong to different passes (a loop's start and end, an aisle walked twice).
+  double pass_min_gap_s = 10.0;
+  /// Metres, > 0. A pose is ambiguous when the truths of its passes differ by more (the
+  /// reference's own map disagrees with itself there by its drift).
+  double ambiguity_tolerance_m = 0.05;
+};
+
+/// One evaluated target pose.
+struct AtePose {
+  TimeNs stamp = 0;                 ///< target stamp
+  double error_m = 0;               ///< position error against the pass that agrees best
+  double rotation_error_deg = 0;    ///< rotation error against that pass, degrees
+  double nearest_pass_error_m = 0;  ///< against the pass of the nearest reference sample
+  double reference_distance_m = 0;  ///< true distance to the nearest reference sample
+  int passes = 1;                   ///< reference passes near the pose
+  double pass_spread_m = 0;         ///< largest distance between two passes' truths
+  bool ambiguous = false;           ///< pass_spread_m > ambiguity_tolerance_m
 };
 
 /// ApeStats of the evaluated target poses (pairs = evaluated poses, alignment =
-/// "reference_local") plus what was left out.
+/// "reference_local"; every pose against the pass that agrees best) plus what was left out,
+/// the same statistics over the unambiguous and the ambiguous poses only, and rotation.
 struct AlignedAteStats : ApeStats {
   size_t skipped_far = 0;       ///< target poses farther than max_distance from the reference path
   size_t skipped_unpaired = 0;  ///< aligned target poses with no target truth within tolerance
   size_t reference_pairs = 0;   ///< reference estimate samples paired with reference truth
-  std::vector<TimeNs> error_stamps;  ///< target stamp of each evaluated pose
-  std::vector<double> errors;        ///< its position error, m (same order)
+  size_t ambiguous_poses = 0;   ///< evaluated poses whose reference passes disagree
+  ApeStats unambiguous;         ///< over poses with one pass or agreeing passes (pairs 0: none)
+  ApeStats ambiguous;           ///< over the ambiguous poses, each against its best pass
+  ApeStats nearest_pass;        ///< every pose against its nearest reference sample's pass
+  double rotation_rmse_deg = 0, rotation_max_deg = 0;
+  std::vector<AtePose> poses;   ///< every evaluated pose, in aligned-target order
 };
 
 /// ATE of an aligned target trajectory in the reference session's world frame, measured
@@ -145,10 +171,16 @@ struct AlignedAteStats : ApeStats {
 ///                       may have more samples than reference_estimate)
 /// Reference estimate samples are paired with reference truth by nearest stamp within
 /// tolerance. For each aligned target pose (target truth by nearest stamp within tolerance),
-/// j = the paired reference sample whose true position is nearest the target's true position
-/// (KD-tree); if that is farther than max_distance the pose is skipped. Otherwise
+/// d = the true distance to the nearest paired reference sample; if d > max_distance the
+/// pose is skipped. The reference samples within d + pass_margin_m, split into passes where
+/// their stamps jump by more than pass_min_gap_s, each give a truth from their sample j
+/// nearest the pose:
 ///   C_j = T_refworld_ref_est(j) * inv(T_asset_ref_true(j))   (local estimate-vs-truth)
-///   truth = C_j * T_asset_target(t),   error = |p_aligned - p_truth|.
+///   truth_j = C_j * T_asset_target(t),   error_j = |p_aligned - p_truth_j|.
+/// A reference that passes a place twice disagrees with itself by its drift between the
+/// passes; an alignment to either pass is right, so the pose's error is the smallest
+/// error_j, and the pose is flagged ambiguous when the passes' truths differ by more than
+/// ambiguity_tolerance_m. With one pass this is the nearest sample's truth.
 /// INVALID_ARGUMENT if a trajectory is empty or invalid, the options are invalid, no
 /// reference estimate sample pairs with reference truth, or no target pose gets evaluated
 /// (the message gives the skip counts).

@@ -161,8 +161,10 @@ void DefineEvaluateArgs(CLI::App& app, EvaluateArgs& a) {
   app.footer(
       "ATE (rmse, mean, median, max; evo conventions, no extra alignment) of OUT/aligned_trajectory.tum\n"
       "against the reference-local truth (both sessions need ground_truth.tum), within 5 m of the\n"
-      "reference's true path; ASD/AVD at R = 0.2 m (CloudCompare) and point-to-point error of the\n"
-      "merged maps. Writes OUT/evaluation.json and OUT/ate_errors.csv (error per pose).");
+      "reference's true path; where the reference passes a place twice, against each pass (the one\n"
+      "that agrees counts; poses whose passes disagree are reported as ambiguous); rotation error;\n"
+      "ASD/AVD at R = 0.2 m (CloudCompare) and point-to-point error of the merged maps.\n"
+      "Writes OUT/evaluation.json and OUT/ate_errors.csv (errors per pose).");
   app.add_option("--reference", a.reference, "reference session folder")->required();
   app.add_option("--target", a.target, "target session folder")->required();
   app.add_option("--alignment", a.alignment, "the output folder of vlma align")->required();
@@ -197,20 +199,42 @@ int EvaluateCommand(const EvaluateArgs& args) {
   if (ref->ground_truth && tgt->ground_truth) {
     auto ate = ComputeAlignedAte(*aligned, *tgt->ground_truth, ref->trajectory, *ref->ground_truth);
     if (ate.ok()) {
-      std::printf("ATE [m] (no extra alignment, target poses within 5 m of the reference path: %zu, skipped %zu)\n",
+      std::printf("ATE [m] (no extra alignment, target poses within 5 m of the reference path: %zu, skipped %zu;\n"
+                  "  each pose against the reference pass that agrees best)\n",
                   ate->pairs, ate->skipped_far);
-      std::printf("  rmse %.4f  mean %.4f  median %.4f  std %.4f  max %.4f\n", ate->rmse, ate->mean, ate->median,
-                  ate->std, ate->max);
+      std::printf("  rmse %.4f  mean %.4f  median %.4f  std %.4f  max %.4f  rotation rmse %.3f max %.3f deg\n",
+                  ate->rmse, ate->mean, ate->median, ate->std, ate->max, ate->rotation_rmse_deg, ate->rotation_max_deg);
+      std::printf("  unambiguous poses %zu: rmse %.4f max %.4f\n", ate->unambiguous.pairs, ate->unambiguous.rmse,
+                  ate->unambiguous.max);
+      std::printf("  ambiguous poses %zu (the reference passes there twice and its passes disagree): rmse %.4f max "
+                  "%.4f; against the nearest pass only: rmse %.4f max %.4f\n",
+                  ate->ambiguous_poses, ate->ambiguous.rmse, ate->ambiguous.max, ate->nearest_pass.rmse,
+                  ate->nearest_pass.max);
       field("ate_rmse_m", ate->rmse);
       field("ate_mean_m", ate->mean);
       field("ate_median_m", ate->median);
       field("ate_max_m", ate->max);
       field("ate_poses", static_cast<double>(ate->pairs));
       field("ate_skipped_far", static_cast<double>(ate->skipped_far));
+      field("ate_rotation_rmse_deg", ate->rotation_rmse_deg);
+      field("ate_rotation_max_deg", ate->rotation_max_deg);
+      field("ate_unambiguous_rmse_m", ate->unambiguous.rmse);
+      field("ate_unambiguous_max_m", ate->unambiguous.max);
+      field("ate_ambiguous_poses", static_cast<double>(ate->ambiguous_poses));
+      field("ate_ambiguous_rmse_m", ate->ambiguous.rmse);
+      field("ate_ambiguous_max_m", ate->ambiguous.max);
+      field("ate_nearest_pass_rmse_m", ate->nearest_pass.rmse);
+      field("ate_nearest_pass_max_m", ate->nearest_pass.max);
       // Per-pose errors, for plots of error against time (where a spike sits).
       std::ofstream csv(dir / "ate_errors.csv");
-      csv << "target_time_s,error_m\n" << std::setprecision(15);
-      for (size_t i = 0; i < ate->errors.size(); ++i) csv << ToSeconds(ate->error_stamps[i]) << "," << ate->errors[i] << "\n";
+      csv << "target_time_s,error_m,rotation_error_deg,ambiguous,passes,pass_spread_m,nearest_pass_error_m,"
+             "reference_distance_m\n"
+          << std::setprecision(15);
+      for (const AtePose& e : ate->poses) {
+        csv << ToSeconds(e.stamp) << "," << e.error_m << "," << e.rotation_error_deg << "," << (e.ambiguous ? 1 : 0) << ","
+            << e.passes << "," << e.pass_spread_m << "," << e.nearest_pass_error_m << "," << e.reference_distance_m
+            << "\n";
+      }
     } else {
       std::printf("ATE: %s\n", ate.status().message().c_str());
     }

@@ -1,5 +1,6 @@
 // ComputeApe and ComputeAlignedAte on synthetic trajectories with known answers.
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <vector>
@@ -376,6 +377,119 @@ TEST(AlignedAteTest, FarAndUnpairedPosesAreSkippedAndCounted) {
   EXPECT_LT(ate->rmse, 1e-9);
 }
 
+// A reference that walks a loop and passes its start again at the end, drifting in between:
+// at the overlap its two passes disagree by the drift, and a target aligned to either pass
+// is right. The metric evaluates each pass, takes the one that agrees, and flags the pose.
+struct LoopScene {
+  Trajectory reference_truth, reference_estimate, target_truth;
+  Trajectory aligned_to_last_pass;  ///< exact answer w.r.t. the later pass where there are two
+  size_t overlap_poses = 0;         ///< target poses near both passes
+};
+
+LoopScene MakeLoop() {
+  LoopScene s;
+  constexpr double kRadius = 10.0;  // 1 m/s: a lap in 62.8 s
+  const auto circle = [](double r, double angle) {
+    return MakePose(Eigen::Vector3d(r * std::cos(angle), r * std::sin(angle), 0.0), 0.0, 0.0, angle + M_PI / 2);
+  };
+  std::vector<Pose> corrections;
+  std::vector<double> times;
+  for (int i = 0; i <= 700; ++i) {  // 10 Hz for 70 s: 1.11 laps
+    const double t = 0.1 * i;
+    const TimeNs stamp = kT0 + i * 100 * kMs;
+    const Pose truth = circle(kRadius, t / kRadius);
+    const Pose C = MakePose(Eigen::Vector3d(0.01 * t, -0.004 * t, 0.0), 0.0, 0.0, 0.0005 * t) * kRefWorldFromAsset;
+    s.reference_truth.stamps.push_back(stamp);
+    s.reference_truth.poses.push_back(truth);
+    s.reference_estimate.stamps.push_back(stamp);
+    s.reference_estimate.poses.push_back(C * truth);
+    corrections.push_back(C);
+    times.push_back(t);
+  }
+  const TimeNs target_t0 = kT0 + 86400LL * 1'000'000'000;
+  for (int m = 0; m < 300; ++m) {  // one lap 1 m outside the reference's
+    const double angle = 2.0 * M_PI * m / 300.0;
+    const Pose truth = circle(kRadius + 1.0, angle);
+    s.target_truth.stamps.push_back(target_t0 + m * 200 * kMs);
+    s.target_truth.poses.push_back(truth);
+    // Brute force: the reference samples within (nearest distance + 1 m), split into passes
+    // at time gaps over 10 s; the answer uses the nearest sample of the last pass.
+    std::vector<double> d(times.size());
+    for (size_t k = 0; k < times.size(); ++k) d[k] = (s.reference_truth.poses[k].translation() - truth.translation()).norm();
+    const double d_best = *std::min_element(d.begin(), d.end());
+    int passes = 0;
+    size_t last_best = 0;
+    double last_k_time = -1e9;
+    for (size_t k = 0; k < times.size(); ++k) {
+      if (d[k] > d_best + 1.0) continue;
+      if (times[k] - last_k_time > 10.0) {
+        ++passes;
+        last_best = k;
+      } else if (d[k] < d[last_best]) {
+        last_best = k;
+      }
+      last_k_time = times[k];
+    }
+    s.overlap_poses += passes > 1;
+    s.aligned_to_last_pass.stamps.push_back(s.target_truth.stamps.back());
+    s.aligned_to_last_pass.poses.push_back(corrections[last_best] * truth);
+  }
+  return s;
+}
+
+TEST(AlignedAteTest, AReferencePassingAPlaceTwiceIsEvaluatedAgainstEachPass) {
+  const LoopScene s = MakeLoop();
+  ASSERT_GT(s.overlap_poses, 10u);
+  auto ate = ComputeAlignedAte(s.aligned_to_last_pass, s.target_truth, s.reference_estimate, s.reference_truth, {});
+  ASSERT_TRUE(ate.ok()) << ate.status().ToString();
+  EXPECT_EQ(ate->pairs, 300u);
+  EXPECT_LT(ate->max, 1e-9);  // every pose is exact with respect to one of its passes
+  EXPECT_LT(ate->rotation_max_deg, 1e-6);
+  // The overlap is flagged: two passes 0.7 m of drift apart.
+  EXPECT_EQ(ate->ambiguous_poses, s.overlap_poses);
+  EXPECT_EQ(ate->unambiguous.pairs + ate->ambiguous.pairs, ate->pairs);
+  size_t two = 0;
+  for (const AtePose& p : ate->poses) {
+    EXPECT_GE(p.passes, 1);
+    if (p.passes < 2) continue;
+    ++two;
+    EXPECT_TRUE(p.ambiguous);
+    EXPECT_GT(p.pass_spread_m, 0.5);
+    EXPECT_NEAR(p.reference_distance_m, 1.0, 0.01);
+  }
+  EXPECT_EQ(two, s.overlap_poses);
+  // The old definition (the nearest sample's pass) calls some of those exact poses wrong by
+  // the drift between the passes.
+  EXPECT_GT(ate->nearest_pass.max, 0.5);
+
+  // An error is still an error: 0.1 m off everywhere is 0.1 m on every unambiguous pose.
+  Trajectory off = s.aligned_to_last_pass;
+  for (Pose& T : off.poses) T.translation().z() += 0.1;
+  ate = ComputeAlignedAte(off, s.target_truth, s.reference_estimate, s.reference_truth, {});
+  ASSERT_TRUE(ate.ok()) << ate.status().ToString();
+  EXPECT_NEAR(ate->unambiguous.rmse, 0.1, 1e-6);
+  EXPECT_NEAR(ate->ambiguous.rmse, 0.1, 1e-6);  // vertical: no pass is closer
+
+  // A rotation error is measured as such.
+  Trajectory turned = s.aligned_to_last_pass;
+  for (Pose& T : turned.poses) T.linear() = T.linear() * Eigen::AngleAxisd(0.5 * M_PI / 180, Eigen::Vector3d::UnitX()).toRotationMatrix();
+  ate = ComputeAlignedAte(turned, s.target_truth, s.reference_estimate, s.reference_truth, {});
+  ASSERT_TRUE(ate.ok());
+  EXPECT_NEAR(ate->rotation_rmse_deg, 0.5, 1e-6);
+  EXPECT_NEAR(ate->rotation_max_deg, 0.5, 1e-6);
+}
+
+TEST(AlignedAteTest, OnePassGivesTheNearestSamplesTruthAndNoAmbiguity) {
+  const AteScene s = MakeScene(/*drift=*/true);
+  const ExactAnswer exact = ExactAlignedTarget(s, 5.0);
+  auto ate = ComputeAlignedAte(exact.aligned, s.target_truth, s.reference_estimate, s.reference_truth, {});
+  ASSERT_TRUE(ate.ok()) << ate.status().ToString();
+  EXPECT_EQ(ate->ambiguous_poses, 0u);
+  EXPECT_EQ(ate->unambiguous.pairs, ate->pairs);
+  EXPECT_LT(ate->nearest_pass.max, 1e-9);
+  for (const AtePose& p : ate->poses) EXPECT_EQ(p.passes, 1);
+}
+
 TEST(AlignedAteTest, ErrorsAreInvalidArgument) {
   const AteScene s = MakeScene(/*drift=*/true);
   const ExactAnswer exact = ExactAlignedTarget(s, 5.0);
@@ -411,6 +525,14 @@ TEST(AlignedAteTest, ErrorsAreInvalidArgument) {
   bad.max_time_difference_s = -1.0;
   expect_invalid(ComputeAlignedAte(exact.aligned, s.target_truth, s.reference_estimate,
                                    s.reference_truth, bad), "negative tolerance");
+  bad = {};
+  bad.pass_min_gap_s = 0.0;
+  expect_invalid(ComputeAlignedAte(exact.aligned, s.target_truth, s.reference_estimate,
+                                   s.reference_truth, bad), "zero pass gap");
+  bad = {};
+  bad.ambiguity_tolerance_m = -1.0;
+  expect_invalid(ComputeAlignedAte(exact.aligned, s.target_truth, s.reference_estimate,
+                                   s.reference_truth, bad), "negative ambiguity tolerance");
 }
 
 }  // namespace
