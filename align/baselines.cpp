@@ -53,6 +53,7 @@ Result<AlignmentResult> WholeMapGicp(const Session& ref, const Session& tgt, con
     res.status = AlignmentResult::Status::kAligned;
     res.message = std::string("whole-map GICP (") + figures + ")";
     res.aligned = ApplyAlignment(res.spline, tgt.trajectory);
+    SetSupport(tgt.trajectory.stamps, o, res);  // the whole map is one measurement of every pose
   } else {
     res.status = AlignmentResult::Status::kNoOverlap;
     res.message = c.registered ? std::string("whole-map GICP failed the fitness check (") + figures + ")"

@@ -160,6 +160,9 @@ Status FitTrajectory(const Session& tgt, const PipelineOptions& o, AlignmentResu
   }
   res.stages.push_back({"trajectory", res.relative.size(), res.relative.size(), MsSince(t0)});
   res.aligned = ApplyAlignment(res.spline, tgt.trajectory);
+  std::vector<TimeNs> relative_times;
+  for (const auto& m : res.relative) relative_times.push_back(m.target_time);
+  SetSupport(relative_times, o, res);
   return Status::Ok();
 }
 
@@ -197,7 +200,7 @@ Result<AlignmentResult> AlignWith(std::span<const ReferenceSession> refs, const 
   // B-spline (or the rigid transform) and the aligned trajectory.
   VLMA_RETURN_IF_ERROR(FitTrajectory(tgt, o, res));
   res.status = AlignmentResult::Status::kAligned;
-  res.message = "aligned with " + std::to_string(res.relative.size()) + " relative poses";
+  res.message = "aligned with " + std::to_string(res.relative.size()) + " relative poses; " + SupportText(res);
   res.total_ms = MsSince(t_start);
   Report(progress, "done", 1.0);
   return res;

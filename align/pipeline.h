@@ -83,6 +83,9 @@ struct AlignmentResult {
   SE3Spline spline;                    ///< T_frame_target(t); constant in rigid modes
   SplineFitSummary spline_summary;
   Trajectory aligned;                  ///< target T_refworld_lidar at the target's stamps
+  /// One per aligned pose: how well the relative poses constrain it (align/support.h).
+  std::vector<PoseSupport> support;
+  SupportSummary support_summary;
   std::vector<StageReport> stages;
   size_t reference_keyframes = 0, target_queries = 0, vocabulary_words = 0;
   double total_ms = 0;

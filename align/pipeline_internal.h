@@ -6,8 +6,10 @@
 #include <algorithm>
 #include <chrono>
 #include <cstddef>
+#include <span>
 #include <string>
 
+#include "align/pipeline.h"
 #include "align/pipeline_options.h"
 #include "align/session_index.h"
 #include "io/session.h"
@@ -40,6 +42,20 @@ struct StageClock {
   size_t in = 0, out = 0;
   double ms = 0;
 };
+
+/// Per-pose support of res.aligned from the target times of the measurements that
+/// constrain it (align/support.h).
+inline void SetSupport(std::span<const TimeNs> measurement_times, const PipelineOptions& o, AlignmentResult& res) {
+  res.support = ComputeSupport(measurement_times, res.aligned.stamps, o.support);
+  res.support_summary = Summarize(res.support);
+}
+
+/// "N of M poses supported, E extrapolated, U unsupported".
+inline std::string SupportText(const AlignmentResult& res) {
+  const SupportSummary& s = res.support_summary;
+  return std::to_string(s.supported) + " of " + std::to_string(s.total()) + " poses supported, " +
+         std::to_string(s.extrapolated) + " extrapolated, " + std::to_string(s.unsupported) + " unsupported";
+}
 
 struct SessionContext;
 

@@ -31,6 +31,7 @@ Status PipelineOptions::Validate() const {
   VLMA_RETURN_IF_ERROR(depth.Validate().WithContext("depth"));
   VLMA_RETURN_IF_ERROR(filter.Validate().WithContext("filter"));
   VLMA_RETURN_IF_ERROR(spline.Validate().WithContext("spline"));
+  VLMA_RETURN_IF_ERROR(support.Validate());
   if (vpr_candidates < 1 || vpr_candidates > 20) return InvalidArgument("vpr_candidates must be in [1, 20]");
   if (!(scancontext_max_distance > 0 && scancontext_max_distance <= 1)) {
     return InvalidArgument("scancontext_max_distance must be in (0, 1]");

@@ -16,6 +16,7 @@
 #include "align/relative_filter.h"
 #include "align/scancontext.h"
 #include "align/spline.h"
+#include "align/support.h"
 #include "align/verify.h"
 #include "align/vocabulary.h"
 #include "core/status.h"
@@ -83,6 +84,7 @@ struct PipelineOptions {
   size_t aggregate_capacity = 32;
   RelativeFilterOptions filter;
   SplineFitOptions spline;
+  SupportOptions support;               ///< which placed poses count as supported
   int min_relative_poses = 2;           ///< fewer consistent poses: no_overlap
   double lma_stride_s = 1.0;            ///< lma: one target query aggregate per this many s
   /// At most one visual and one lidar candidate registered per this many s of target time:

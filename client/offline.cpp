@@ -84,8 +84,9 @@ Result<PointCloud> SessionMap(const Session& s, double voxel, const Trajectory* 
 void DefineOfflineAlignArgs(CLI::App& app, OfflineAlignArgs& a) {
   const char* g = "Offline align (vlma align --reference REF --target TGT --out OUT)";
   app.add_option("--target", a.target, "target session folder")->group(g);
-  app.add_option("--out", a.out, "output folder: aligned_trajectory.tum, relative_trajectory.tum, matches.csv, "
-                                 "report.json, merged_map.ply, alignment.png")->group(g);
+  app.add_option("--out", a.out, "output folder: aligned_trajectory.tum, pose_support.csv (per pose: supported | "
+                                 "extrapolated | unsupported), relative_trajectory.tum, matches.csv, report.json, "
+                                 "merged_map.ply, alignment.png")->group(g);
   app.add_option("--threads", a.pipeline.num_threads, "worker threads")->group(g);
   app.add_option("--registration-stride", a.pipeline.registration_stride_s,
                  "one visual and one lidar candidate registered per S seconds of target time (default 2)")->group(g);
@@ -133,6 +134,7 @@ int AlignCommand(const OfflineAlignArgs& args) {
   if (st.ok()) st = WriteReportJson(out / "report.json", *r, ref_name, tgt_name);
   if (st.ok()) st = WriteRelativeTrajectory(out / "relative_trajectory.tum", *r);
   if (st.ok() && r->status == AlignmentResult::Status::kAligned) st = WriteTum(out / "aligned_trajectory.tum", r->aligned);
+  if (st.ok() && r->status == AlignmentResult::Status::kAligned) st = WritePoseSupportCsv(out / "pose_support.csv", *r);
   if (!st.ok()) return BadInput(st.ToString());
   PointCloud ref_map, tgt_map;
   if (!args.no_map) {

@@ -1,5 +1,6 @@
 #include "client/outputs.h"
 
+#include <cmath>
 #include <fstream>
 #include <iomanip>
 #include <sstream>
@@ -92,7 +93,11 @@ Status WriteReportJson(const std::filesystem::path& path, const AlignmentResult&
     }
     j << "]},\n  \"spline_fit\": {\"converged\": " << (r.spline_summary.converged ? "true" : "false")
       << ", \"iterations\": " << r.spline_summary.iterations << ", \"initial_cost\": " << r.spline_summary.initial_cost
-      << ", \"final_cost\": " << r.spline_summary.final_cost << ", \"time_ms\": " << r.spline_summary.time_ms << "}\n";
+      << ", \"final_cost\": " << r.spline_summary.final_cost << ", \"time_ms\": " << r.spline_summary.time_ms << "},\n";
+    const SupportSummary& s = r.support_summary;
+    j << "  \"support\": {\"supported\": " << s.supported << ", \"extrapolated\": " << s.extrapolated
+      << ", \"unsupported\": " << s.unsupported << ", \"supported_fraction\": " << s.supported_fraction()
+      << ", \"max_gap_s\": " << (std::isfinite(s.max_gap_s) ? s.max_gap_s : -1.0) << "}\n";
   } else {
     j << "  \"transform\": null\n";
   }
@@ -111,6 +116,20 @@ Status WriteRelativeTrajectory(const std::filesystem::path& path, const Alignmen
     t.poses.push_back(m.T_ref_target);
   }
   return WriteTum(path, t);
+}
+
+Status WritePoseSupportCsv(const std::filesystem::path& path, const AlignmentResult& r) {
+  std::ofstream f(path);
+  f << "target_time_s,status,gap_s,sigma_m\n" << std::setprecision(15);
+  for (size_t i = 0; i < r.support.size() && i < r.aligned.size(); ++i) {
+    const PoseSupport& s = r.support[i];
+    f << ToSeconds(r.aligned.stamps[i]) << ',' << SupportStatusName(s.status) << ','
+      << (std::isfinite(s.gap_s) ? s.gap_s : -1.0) << ',';
+    if (!std::isnan(s.sigma_m)) f << s.sigma_m;
+    f << '\n';
+  }
+  if (!f) return Internal("cannot write " + path.string());
+  return Status::Ok();
 }
 
 Status WriteMergedMap(const std::filesystem::path& path, const PointCloud& ref, const PointCloud& tgt) {

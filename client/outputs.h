@@ -1,6 +1,7 @@
 #pragma once
 /// Files written by `vlma align`: matches.csv, report.json, relative_trajectory.tum,
-/// merged_map.ply and alignment.png (top-down figure). All in the reference world frame.
+/// pose_support.csv, merged_map.ply and alignment.png (top-down figure). All in the
+/// reference world frame.
 
 #include <filesystem>
 #include <string>
@@ -17,6 +18,9 @@ Status WriteMatchesCsv(const std::filesystem::path& path, const AlignmentResult&
 Status WriteReportJson(const std::filesystem::path& path, const AlignmentResult& r,
                        const std::string& reference, const std::string& target);
 Status WriteRelativeTrajectory(const std::filesystem::path& path, const AlignmentResult& r);
+/// One row per aligned pose: target_time_s, status (supported | extrapolated | unsupported),
+/// gap_s (to the nearest accepted relative pose; -1 = none), sigma_m (empty = unknown).
+Status WritePoseSupportCsv(const std::filesystem::path& path, const AlignmentResult& r);
 /// Reference map (grey-green) + aligned target map (blue), PLY with colours.
 Status WriteMergedMap(const std::filesystem::path& path, const PointCloud& reference_map,
                       const PointCloud& target_map);

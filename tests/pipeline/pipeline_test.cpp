@@ -3,6 +3,7 @@
 
 #include <unistd.h>
 
+#include <algorithm>
 #include <cstdio>
 #include <filesystem>
 
@@ -25,16 +26,17 @@ double Ate(const AlignmentResult& r, const Session& ref, const Session& tgt) {
   return ate.ok() ? ate->rmse : 1e9;
 }
 
-// Bridge: session 0, session 1 walked in reverse, session 2 of a different structure.
+// Bridge: session 0, session 1 walked in reverse, session 2 the middle 45 % of the route,
+// session 3 of a different structure.
 class BridgeSessions : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
     sim::SimOptions o;
     o.scene = sim::SceneKind::kBridge;
     o.seed = 21;
-    o.sessions = 3;
+    o.sessions = 4;
     o.duration = 16;
-    o.routes = {sim::RouteMode::kSame, sim::RouteMode::kReverse};
+    o.routes = {sim::RouteMode::kSame, sim::RouteMode::kReverse, sim::RouteMode::kPartial};
     o.foreign = true;
     auto r = test::CachedSimulation(o);
     ASSERT_TRUE(r.ok()) << r.status().ToString();
@@ -64,10 +66,57 @@ TEST_F(BridgeSessions, ReverseRouteAlignsNonRigidlyWithinTenCentimetres) {
   // Every stage reports.
   EXPECT_GE(r->stages.size(), 6u);
   for (const auto& s : r->stages) EXPECT_GE(s.time_ms, 0.0) << s.name;
+  // Every placed pose says how well it is supported.
+  ASSERT_EQ(r->support.size(), r->aligned.size());
+  EXPECT_EQ(r->support_summary.total(), r->aligned.size());
+  EXPECT_GT(r->support_summary.supported_fraction(), 0.8);
+}
+
+// A target that walks beyond the reference (the reference covers the middle 45 % of the
+// route): the poses outside are placed but flagged, never silently aligned; the supported
+// ones are right.
+TEST_F(BridgeSessions, PosesBeyondTheReferenceAreFlaggedNotSilentlyAligned) {
+  const Session ref = test::LoadOrFail(*dir_ / "session_2"), tgt = test::LoadOrFail(*dir_ / "session_0");
+  auto r = AlignSessions(ref, tgt, PipelineOptions{});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  ASSERT_EQ(r->status, AlignmentResult::Status::kAligned) << r->message;
+  ASSERT_EQ(r->support.size(), r->aligned.size());
+  const SupportSummary& s = r->support_summary;
+  std::printf("target beyond a partial reference: %zu supported, %zu extrapolated, %zu unsupported (%s)\n", s.supported,
+              s.extrapolated, s.unsupported, r->message.c_str());
+  EXPECT_EQ(r->support.front().status, SupportStatus::kExtrapolated);
+  EXPECT_EQ(r->support.back().status, SupportStatus::kExtrapolated);
+  EXPECT_GT(s.supported, 0u);
+  EXPECT_GT(s.extrapolated, 0u);
+  // The flags follow the accepted relative poses: supported within max_gap_s of one,
+  // extrapolated outside their span.
+  ASSERT_FALSE(r->relative.empty());
+  TimeNs first = r->relative.front().target_time, last = first;
+  for (const auto& m : r->relative) first = std::min(first, m.target_time), last = std::max(last, m.target_time);
+  const double max_gap = PipelineOptions{}.support.max_gap_s;
+  for (size_t i = 0; i < r->support.size(); ++i) {
+    const TimeNs t = r->aligned.stamps[i];
+    const SupportStatus st = r->support[i].status;
+    EXPECT_TRUE(st != SupportStatus::kSupported || r->support[i].gap_s <= max_gap) << i;
+    EXPECT_TRUE(st != SupportStatus::kExtrapolated || t < first || t > last) << i;
+  }
+  EXPECT_NE(r->message.find("extrapolated"), std::string::npos) << r->message;
+  auto ate = ComputeAlignedAte(r->aligned, *tgt.ground_truth, ref.trajectory, *ref.ground_truth);
+  ASSERT_TRUE(ate.ok()) << ate.status().ToString();
+  size_t checked = 0;
+  for (const AtePose& e : ate->poses) {
+    const size_t i = static_cast<size_t>(
+        std::lower_bound(r->aligned.stamps.begin(), r->aligned.stamps.end(), e.stamp) - r->aligned.stamps.begin());
+    ASSERT_LT(i, r->support.size());
+    if (r->support[i].status != SupportStatus::kSupported) continue;
+    ++checked;
+    EXPECT_LE(e.error_m, 0.20) << "supported pose at " << ToSeconds(e.stamp - tgt.trajectory.begin_time()) << " s";
+  }
+  EXPECT_GT(checked, 0u);
 }
 
 TEST_F(BridgeSessions, ForeignStructureIsNoOverlap) {
-  const Session ref = test::LoadOrFail(*dir_ / "session_0"), tgt = test::LoadOrFail(*dir_ / "session_2");
+  const Session ref = test::LoadOrFail(*dir_ / "session_0"), tgt = test::LoadOrFail(*dir_ / "session_3");
   auto r = AlignSessions(ref, tgt, PipelineOptions{});
   ASSERT_TRUE(r.ok()) << r.status().ToString();
   EXPECT_EQ(r->status, AlignmentResult::Status::kNoOverlap) << r->message;
