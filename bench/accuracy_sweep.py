@@ -4,6 +4,7 @@
     bench/accuracy_sweep.py --out DIR [--engine NAME=BINDIR ...] [--seeds 1-8] [--scenes lab,bridge]
                             [--duration 20] [--camera-rate 5] [--foreign-seeds 9-20] [--jobs 2]
                             [--threads 1] [--sim-bin DIR] [--eval-bin DIR] [--only SUBSTRING] [--keep-sim]
+                            [--order spread|seed] [--simulated-only]
     bench/accuracy_sweep.py --out DIR --report        # tables from what is there
 
 One simulator run per group emits the reference (session 0, route same) and the targets;
@@ -35,6 +36,7 @@ import datetime
 import json
 import math
 import os
+import random
 import shutil
 import subprocess
 import sys
@@ -89,6 +91,12 @@ def groups(args):
     if args.only:
         out = [(g, o, [c for c in cs if args.only in c[0]]) for g, o, cs in out]
         out = [g for g in out if g[2]]
+    if args.simulated_only:
+        out = [g for g in out if os.path.exists(os.path.join(args.out, "sim", g[0], ".complete"))]
+    if args.order == "spread":
+        # A fixed shuffle: a sweep stopped part-way (it is resumable) has sampled every seed,
+        # scene, texture, drift and variant evenly instead of finishing the first seed.
+        random.Random(14).shuffle(out)
     return out
 
 
@@ -420,6 +428,12 @@ def main():
     ap.add_argument("--eval-bin", default=None, help="folder of the vlma used to evaluate (default: the last engine's)")
     ap.add_argument("--only", default=None, help="only cases whose id contains this")
     ap.add_argument("--keep-sim", action="store_true")
+    ap.add_argument("--order", choices=["spread", "seed"], default="spread",
+                    help="spread: groups in a fixed shuffled order (a partial run samples every axis); "
+                         "seed: seed by seed")
+    ap.add_argument("--simulated-only", action="store_true",
+                    help="only groups whose simulated sessions are kept in OUT/sim (--keep-sim of an earlier run), "
+                         "e.g. to add an engine to the cases an earlier run measured")
     ap.add_argument("--report", action="store_true", help="only write the tables")
     ap.add_argument("--worst", type=int, default=10)
     args = ap.parse_args()
