@@ -293,7 +293,7 @@ int HistoryTable(Remote& r, const HistoryArgs& a) {
   if (grpc::Status s = r.Call(&Stub::GetAssetHistory, req, &h); !s.ok()) return r.Report("GetAssetHistory", s);
   if (r.opts().json) return PrintJson(h);
   Table t({{"SESSION", true}, {"NAME"}, {"CAPTURED"}, {"STATE"}, {"X", true}, {"Y", true}, {"Z", true},
-           {"YAW deg", true}, {"MAX DEV m", true}, {"JOB", true}});
+           {"YAW deg", true}, {"MAX DEV m", true}, {"SUPPORTED %", true}, {"JOB", true}});
   for (const v1::HistoryEntry& e : h.entries()) {
     std::vector<std::string> row = {std::to_string(e.session_id()), e.session_name(), Ts(e.capture_time()),
                                     StateName(e.state())};
@@ -302,8 +302,9 @@ int HistoryTable(Remote& r, const HistoryArgs& a) {
       for (const double v : {p.x(), p.y(), p.z()}) row.push_back(FormatFixed(v, 3));
       row.push_back(FormatFixed(YawDeg(p), 2));
       row.push_back(FormatFixed(e.max_deviation_m(), 3));
+      row.push_back(FormatFixed(100.0 * e.supported_fraction(), 1));
     } else {
-      row.insert(row.end(), 5, "-");
+      row.insert(row.end(), 6, "-");
     }
     row.push_back(IdOrDash(e.alignment_job_id()));
     t.AddRow(std::move(row));

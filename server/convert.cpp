@@ -97,6 +97,23 @@ v1::SessionState ToProto(AlignmentState state) {
   return v1::SESSION_STATE_UNSPECIFIED;
 }
 
+v1::PoseSupportStatus ToProto(SupportStatus status) {
+  switch (status) {
+    case SupportStatus::kSupported: return v1::POSE_SUPPORT_STATUS_SUPPORTED;
+    case SupportStatus::kExtrapolated: return v1::POSE_SUPPORT_STATUS_EXTRAPOLATED;
+    case SupportStatus::kUnsupported: return v1::POSE_SUPPORT_STATUS_UNSUPPORTED;
+  }
+  return v1::POSE_SUPPORT_STATUS_UNSPECIFIED;
+}
+
+v1::PoseSupport ToProto(const PoseSupport& support) {
+  v1::PoseSupport out;
+  out.set_status(ToProto(support.status));
+  out.set_gap_s(std::isfinite(support.gap_s) ? support.gap_s : -1.0);
+  out.set_sigma_m(std::isfinite(support.sigma_m) ? support.sigma_m : -1.0);
+  return out;
+}
+
 v1::JobState ToProto(JobState state) {
   switch (state) {
     case JobState::kQueued: return v1::JOB_STATE_QUEUED;

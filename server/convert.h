@@ -27,6 +27,9 @@ Result<Pose> FromProto(const v1::Pose& pose, const std::string& field);
 google::protobuf::Timestamp TimestampFromNs(std::int64_t unix_ns);
 
 v1::SessionState ToProto(AlignmentState state);
+v1::PoseSupportStatus ToProto(SupportStatus status);
+/// Infinite gap / unknown sigma become -1.
+v1::PoseSupport ToProto(const PoseSupport& support);
 v1::JobState ToProto(JobState state);
 /// UNSPECIFIED -> nullopt; unknown numbers -> INVALID_ARGUMENT.
 Result<std::optional<JobState>> FromProto(v1::JobState state);

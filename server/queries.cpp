@@ -42,6 +42,9 @@ class Frame {
  public:
   std::string name;
 
+  /// Whether the frame depends on the session's own alignment (its support applies).
+  bool uses_alignment() const { return kind_ != Kind::kOwn; }
+
   Pose Apply(TimeNs t, const Pose& T_world_lidar) const {
     switch (kind_) {
       case Kind::kOwn: return T_world_lidar;
@@ -248,6 +251,9 @@ Result<v1::Alignment> BuildAlignment(Archive& archive, std::int64_t session_id) 
     AddSamples(samples, out.mutable_samples());
   }
   if (!a.T_asset_session.control_poses.empty()) *out.mutable_spline() = ToProto(a.T_asset_session);
+  if (a.support.size() == static_cast<size_t>(out.samples_size())) {
+    for (const PoseSupport& s : a.support) *out.add_support() = ToProto(s);
+  }
   for (const RelativeTrajectory& r : a.relative) {
     v1::RelativeTrajectory* rt = out.add_relative();
     rt->set_reference_session_id(r.reference_session_id);
@@ -268,6 +274,10 @@ Result<v1::Alignment> BuildAlignment(Archive& archive, std::int64_t session_id) 
   q.set_control_poses(static_cast<int>(a.T_asset_session.control_poses.size()));
   q.set_knot_spacing_s(Figure(a.quality, "spline.knot_spacing_s"));
   q.set_total_ms(a.quality.total_ms);
+  const SupportSummary support = Summarize(a.support);
+  q.set_supported_poses(static_cast<int>(support.supported));
+  q.set_extrapolated_poses(static_cast<int>(support.extrapolated));
+  q.set_unsupported_poses(static_cast<int>(support.unsupported));
   AddStages(a.quality, &out);
   return out;
 }
@@ -291,6 +301,13 @@ Result<v1::ExportTrajectoryResponse> ExportTrajectory(Archive& archive, const v1
   out.set_format(format);
   AddSamples(out_t, out.mutable_samples());
   out.set_text(ToTumText(out_t));
+  if (frame.uses_alignment()) {
+    // The alignment's samples are at the trajectory's stamps: one support entry per pose.
+    Result<AlignmentRecord> a = archive.LoadAlignment(session.id);
+    if (a.ok() && a->support.size() == t.size()) {
+      for (const PoseSupport& s : a->support) *out.add_support() = ToProto(s);
+    }
+  }
   return out;
 }
 
@@ -353,9 +370,18 @@ Result<v1::AssetHistory> BuildHistory(Archive& archive, const std::string& asset
     e->set_session_name(s.name);
     *e->mutable_capture_time() = TimestampFromNs(CaptureTimeNs(s));
     e->set_state(ToProto(s.alignment_state));
-    if (Result<AlignmentRecord> a = archive.LoadAlignment(s.id); a.ok()) e->set_alignment_job_id(AlignmentJobId(*a));
+    Result<AlignmentRecord> a = archive.LoadAlignment(s.id);
+    if (a.ok()) e->set_alignment_job_id(AlignmentJobId(*a));
     VLMA_ASSIGN_OR_RETURN(const std::optional<SE3Spline> spline, AssetSpline(archive, s));
     if (!spline) continue;
+    if (s.alignment_state == AlignmentState::kRoot) {
+      e->set_supported_fraction(1.0);
+    } else if (a.ok() && !a->support.empty()) {
+      const SupportSummary support = Summarize(a->support);
+      e->set_supported_fraction(support.supported_fraction());
+      e->set_extrapolated_poses(static_cast<int>(support.extrapolated));
+      e->set_unsupported_poses(static_cast<int>(support.unsupported));
+    }
     const Pose summary = spline->Evaluate(s.begin_time + (s.end_time - s.begin_time) / 2);
     *e->mutable_t_asset_session() = ToProto(summary);
     double deviation = 0;
@@ -372,6 +398,18 @@ Result<v1::AssetHistory> BuildHistory(Archive& archive, const std::string& asset
 }
 
 // ---------------------------------------------------------------- observations
+
+namespace {
+
+/// Support of a placed session's pose at `stamp` (the alignment sample nearest in time).
+v1::PoseSupportStatus ObservationSupport(Archive& archive, const SessionRecord& s, TimeNs stamp) {
+  if (s.alignment_state == AlignmentState::kRoot) return v1::POSE_SUPPORT_STATUS_SUPPORTED;
+  Result<AlignmentRecord> a = archive.LoadAlignment(s.id);
+  if (!a.ok() || a->support.empty()) return v1::POSE_SUPPORT_STATUS_UNSPECIFIED;
+  return ToProto(a->support[a->T_asset_session_samples.NearestIndex(stamp)].status);
+}
+
+}  // namespace
 
 Result<v1::FindObservationsResponse> FindObservations(Archive& archive, const v1::FindObservationsRequest& r) {
   if (r.asset().empty()) return InvalidArgument("asset is required");
@@ -456,7 +494,10 @@ Result<v1::FindObservationsResponse> FindObservations(Archive& archive, const v1
   std::sort(chosen.begin(), chosen.end(),
             [&rank](const Best* a, const Best* b) { return rank[a->o.session_id()] < rank[b->o.session_id()]; });
   v1::FindObservationsResponse out;
-  for (const Best* b : chosen) *out.add_observations() = b->o;
+  for (const Best* b : chosen) {
+    v1::Observation& o = *out.add_observations() = b->o;
+    o.set_support(ObservationSupport(archive, *by_id[o.session_id()], o.stamp_ns()));
+  }
   return out;
 }
 

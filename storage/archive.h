@@ -222,6 +222,9 @@ struct AlignmentRecord {
   /// T_asset_session(t) spline; empty control poses allowed unless state == kAligned.
   SE3SplineParameters T_asset_session;
   Trajectory T_asset_session_samples;  ///< the spline at the session's trajectory stamps; may be empty
+  /// One per T_asset_session_samples entry: how well the alignment constrains that pose
+  /// (align/support.h); empty = unknown (alignments stored before schema version 6).
+  std::vector<PoseSupport> support;
   std::vector<RelativeTrajectory> relative;
   std::vector<StoredMatch> matches;
   AlignmentQuality quality;

@@ -8,6 +8,7 @@
 #include "storage/archive.h"
 #include "storage/archive_impl.h"
 #include "storage/blobs.h"
+#include "storage/schema.h"
 
 namespace vlma {
 
@@ -72,6 +73,15 @@ Status ValidateAlignment(const AlignmentRecord& a) {
     VLMA_RETURN_IF_ERROR(SE3Spline::FromParameters(a.T_asset_session).status().WithContext("AlignmentRecord.T_asset_session"));
   }
   VLMA_RETURN_IF_ERROR(a.T_asset_session_samples.Validate().WithContext("AlignmentRecord.T_asset_session_samples"));
+  if (!a.support.empty() && a.support.size() != a.T_asset_session_samples.size()) {
+    return InvalidArgument("AlignmentRecord.support has " + std::to_string(a.support.size()) + " entries for " +
+                           std::to_string(a.T_asset_session_samples.size()) + " samples (one each, or none)");
+  }
+  for (size_t i = 0; i < a.support.size(); ++i) {
+    if (std::isnan(a.support[i].gap_s) || a.support[i].gap_s < 0) {
+      return InvalidArgument("AlignmentRecord.support[" + std::to_string(i) + "].gap_s must be >= 0");
+    }
+  }
   for (size_t i = 0; i < a.relative.size(); ++i) {
     const std::string field = "AlignmentRecord.relative[" + std::to_string(i) + "]";
     if (a.relative[i].reference_session_id <= 0) return InvalidArgument(field + ".reference_session_id must be > 0");
@@ -120,15 +130,18 @@ Status ClearAlignment(Database& db, std::int64_t session_id) {
 
 Status InsertAlignmentRow(Archive::Impl& impl, std::int64_t session_id, const AlignmentRecord& a) {
   VLMA_RETURN_IF_ERROR(impl.CountRow());
+  const bool with_support = impl.schema_version >= storage_internal::kPoseSupportSchemaVersion;
   VLMA_ASSIGN_OR_RETURN(
       Statement stmt,
-      impl.db->Prepare("INSERT INTO alignments (session_id, state, message, method, spline, samples, "
-                       "num_relative_poses, spline_rmse_m, spline_iterations, total_ms, created_at, job_id) "
-                       "VALUES (?,?,?,?,?,?,?,?,?,?,?,?)"));
+      impl.db->Prepare(std::string("INSERT INTO alignments (session_id, state, message, method, spline, samples, "
+                                   "num_relative_poses, spline_rmse_m, spline_iterations, total_ms, created_at, job_id") +
+                       (with_support ? ", support) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?)" : ") VALUES (?,?,?,?,?,?,?,?,?,?,?,?)")));
   stmt.Bind(1, session_id).Bind(2, static_cast<int>(a.state)).Bind(3, a.message).Bind(4, a.method);
   stmt.BindBlob(5, EncodeSplineParameters(a.T_asset_session)).BindBlob(6, EncodeTrajectory(a.T_asset_session_samples));
   stmt.Bind(7, a.quality.num_relative_poses).Bind(8, a.quality.spline_rmse_m).Bind(9, a.quality.spline_iterations);
   stmt.Bind(10, a.quality.total_ms).Bind(11, NowNs()).Bind(12, a.job_id);
+  if (with_support && a.support.empty()) stmt.BindNull(13);
+  else if (with_support) stmt.BindBlob(13, EncodePoseSupport(a.support));
   return stmt.Run();
 }
 
@@ -335,8 +348,10 @@ Result<AlignmentRecord> Archive::LoadAlignment(std::int64_t session_id) {
   VLMA_ASSIGN_OR_RETURN(Transaction tx, Transaction::Begin(db, Transaction::Kind::kRead));
   VLMA_RETURN_IF_ERROR(SessionAsset(db, session_id).status());
   VLMA_ASSIGN_OR_RETURN(Statement stmt,
-                        db.Prepare("SELECT state, message, method, spline, samples, num_relative_poses, spline_rmse_m, "
-                                   "spline_iterations, total_ms, created_at, job_id FROM alignments WHERE session_id = ?"));
+                        db.Prepare(std::string("SELECT state, message, method, spline, samples, num_relative_poses, "
+                                               "spline_rmse_m, spline_iterations, total_ms, created_at, job_id, ") +
+                                   (impl_->schema_version >= storage_internal::kPoseSupportSchemaVersion ? "support" : "NULL") +
+                                   " FROM alignments WHERE session_id = ?"));
   stmt.Bind(1, session_id);
   VLMA_ASSIGN_OR_RETURN(const bool row, stmt.Step());
   const std::string context = "alignment of session " + std::to_string(session_id);
@@ -361,6 +376,15 @@ Result<AlignmentRecord> Archive::LoadAlignment(std::int64_t session_id) {
   a.quality.total_ms = stmt.Double(8);
   a.created_at = stmt.Int(9);
   a.job_id = stmt.Int(10);
+  if (!stmt.IsNull(11)) {
+    Result<std::vector<PoseSupport>> support = DecodePoseSupport(stmt.BlobView(11));
+    if (!support.ok()) return support.status().WithContext(context);
+    if (support->size() != a.T_asset_session_samples.size()) {
+      return DataLoss(context + ": " + std::to_string(support->size()) + " support entries for " +
+                      std::to_string(a.T_asset_session_samples.size()) + " samples");
+    }
+    a.support = std::move(support).value();
+  }
   VLMA_RETURN_IF_ERROR(ReadAlignmentChildren(db, session_id, a).WithContext(context));
   return a;
 }

@@ -189,12 +189,17 @@ Status BlobChecks(Database& db, CheckReport& report, Problems& problems) {
       !st.ok()) {
     return st;
   }
-  if (Status st = DecodeAll(db, "SELECT session_id, spline, samples FROM alignments", report, problems,
+  VLMA_ASSIGN_OR_RETURN(const std::int64_t version, db.QueryInt("PRAGMA user_version"));
+  const std::string support = version >= storage_internal::kPoseSupportSchemaVersion ? "support" : "NULL";
+  if (Status st = DecodeAll(db, "SELECT session_id, spline, samples, " + support + " FROM alignments", report, problems,
                                  [](const Statement& s, size_t* n) {
                                    const std::string what = "alignment of session " + Int(s, 0);
                                    *n = 2;
                                    VLMA_RETURN_IF_ERROR(Named(DecodeSplineParameters(s.BlobView(1)), what + " spline"));
-                                   return Named(DecodeTrajectory(s.BlobView(2)), what + " samples");
+                                   VLMA_RETURN_IF_ERROR(Named(DecodeTrajectory(s.BlobView(2)), what + " samples"));
+                                   if (s.IsNull(3)) return Status::Ok();
+                                   *n = 3;
+                                   return Named(DecodePoseSupport(s.BlobView(3)), what + " pose support");
                                  });
       !st.ok()) {
     return st;

@@ -244,4 +244,36 @@ Result<SE3SplineParameters> DecodeSplineParameters(BlobView bytes) {
   return p;
 }
 
+Blob EncodePoseSupport(std::span<const PoseSupport> support) {
+  ByteWriter w(8 + support.size() * 9);
+  w.Magic("VPS1");
+  w.U32(static_cast<std::uint32_t>(support.size()));
+  for (const PoseSupport& s : support) {
+    w.U8(static_cast<std::uint8_t>(s.status));
+    w.F32(static_cast<float>(s.gap_s));
+    w.F32(static_cast<float>(s.sigma_m));
+  }
+  return w.Take();
+}
+
+Result<std::vector<PoseSupport>> DecodePoseSupport(BlobView bytes) {
+  ByteReader r(bytes);
+  if (!r.Magic("VPS1")) return Corrupt("pose support", "bad magic");
+  const std::uint32_t n = r.U32();
+  if (!r.CanHold(n, 9)) return Corrupt("pose support", "truncated (declares " + std::to_string(n) + " poses)");
+  std::vector<PoseSupport> out(n);
+  for (PoseSupport& s : out) {
+    const std::uint8_t status = r.U8();
+    s.gap_s = r.F32();
+    s.sigma_m = r.F32();
+    if (status > static_cast<std::uint8_t>(SupportStatus::kUnsupported)) {
+      return Corrupt("pose support", "unknown status " + std::to_string(status));
+    }
+    if (std::isnan(s.gap_s) || s.gap_s < 0) return Corrupt("pose support", "gap must be >= 0");
+    s.status = static_cast<SupportStatus>(status);
+  }
+  VLMA_RETURN_IF_ERROR(Finish(r, "pose support"));
+  return out;
+}
+
 }  // namespace vlma

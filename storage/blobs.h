@@ -18,6 +18,7 @@
 
 #include "align/features.h"
 #include "align/spline.h"
+#include "align/support.h"
 #include "align/vocabulary.h"
 #include "core/status.h"
 #include "core/types.h"
@@ -52,6 +53,11 @@ Result<Eigen::MatrixXf> DecodeMatrix(BlobView bytes, std::int64_t rows, std::int
 /// "VCL1" | camera name | model | width, height | fx fy cx cy | 5 distortion | T_lidar_camera.
 Blob EncodeCalibration(const Calibration& calibration);
 Result<Calibration> DecodeCalibration(BlobView bytes);
+
+/// "VPS1" | u32 n | n x (u8 status, f32 gap_s (inf: no relative pose), f32 sigma_m (NaN: unknown)).
+/// gap_s and sigma_m round-trip at float precision.
+Blob EncodePoseSupport(std::span<const PoseSupport> support);
+Result<std::vector<PoseSupport>> DecodePoseSupport(BlobView bytes);
 
 /// "VSP1" | i64 valid_begin, valid_end | u32 n | n x (i64 knot time, 7 f64 control pose).
 Blob EncodeSplineParameters(const SE3SplineParameters& parameters);

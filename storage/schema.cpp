@@ -284,6 +284,12 @@ Status RebuildForV5(Database& db) {
   return Status::Ok();
 }
 
+// Version 6: per-pose support of an alignment (storage/blobs.h EncodePoseSupport); NULL for
+// alignments stored before it (support unknown).
+constexpr const char* kV6PoseSupport = R"sql(
+ALTER TABLE alignments ADD COLUMN support BLOB;
+)sql";
+
 /// v3 data step: the fingerprint of every vocabulary stored before the column existed.
 Status FillVocabularyFingerprints(Database& db) {
   VLMA_ASSIGN_OR_RETURN(Statement select,
@@ -305,7 +311,7 @@ Status FillVocabularyFingerprints(Database& db) {
   return Status::Ok();
 }
 
-constexpr std::array<Migration, 5> kMigrations = {{
+constexpr std::array<Migration, 6> kMigrations = {{
     {1, "core tables: assets, sessions, keyframes, scans, alignments", kV1CoreTables, nullptr, false},
     {2, "jobs and uploads", kV2JobsUploads, nullptr, false},
     {3, "vocabulary fingerprints; keyframe position and session order indexes", kV3FingerprintsIndexes,
@@ -314,6 +320,8 @@ constexpr std::array<Migration, 5> kMigrations = {{
      kV4TextsJobsDepth, nullptr, false},
     {5, "ids never reused, foreign keys on references, API tokens and the audit log", kV5TokensAudit, &RebuildForV5,
      true},
+    {6, "per-pose support of alignments (supported / extrapolated / unsupported)", kV6PoseSupport, nullptr,
+     false},
 }};
 
 }  // namespace

@@ -30,6 +30,9 @@ struct Migration {
 /// Every step, versions 1, 2, ... in order.
 std::span<const Migration> Migrations();
 int LatestSchemaVersion();
+/// The first version with alignments.support (per-pose support); older files (and archives
+/// opened at an older testing_schema_version) neither store nor load it.
+constexpr int kPoseSupportSchemaVersion = 6;
 
 /// Refuses SQLite files that are not vlma archives (another application id, or tables
 /// without ours): FAILED_PRECONDITION. Read-only; run before changing anything (WAL).

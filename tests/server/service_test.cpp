@@ -784,6 +784,18 @@ TEST(EndToEnd, UploadAlignQueryExportAndRestart) {
                 pos("register") < pos("filter") && pos("filter") < pos("trajectory") && pos("trajectory") < names.size())
         << "stages out of the engine's order: " << ::testing::PrintToString(names);
     EXPECT_GT(a.quality().total_ms(), 0);
+    // Every placed pose carries its support; the counts add up.
+    ASSERT_EQ(a.support_size(), a.samples_size());
+    int supported = 0;
+    for (const auto& s : a.support()) {
+      EXPECT_NE(s.status(), v1::POSE_SUPPORT_STATUS_UNSPECIFIED);
+      supported += s.status() == v1::POSE_SUPPORT_STATUS_SUPPORTED;
+      if (s.status() == v1::POSE_SUPPORT_STATUS_SUPPORTED) EXPECT_LE(s.gap_s(), 3.0);
+    }
+    EXPECT_EQ(a.quality().supported_poses(), supported);
+    EXPECT_EQ(a.quality().supported_poses() + a.quality().extrapolated_poses() + a.quality().unsupported_poses(),
+              a.samples_size());
+    EXPECT_GT(supported, a.samples_size() / 2);
   }
   v1::GetAlignmentRequest root_req;
   root_req.set_session_id(s0);
@@ -795,6 +807,8 @@ TEST(EndToEnd, UploadAlignQueryExportAndRestart) {
   const auto own = Export(stub, s1, "session");
   const auto asset1 = Export(stub, s1, "asset");
   EXPECT_EQ(own.samples_size(), 151);
+  EXPECT_EQ(own.support_size(), 0);  // its own world does not depend on the alignment
+  EXPECT_EQ(asset1.support_size(), asset1.samples_size());
   EXPECT_EQ(asset1.frame(), "asset");
   EXPECT_NE(asset1.text().find("\n17"), std::string::npos) << asset1.text().substr(0, 200);
   const double ate1 = AssetAte(asset1, 1, 0), ate2 = AssetAte(Export(stub, s2, "asset"), 2, 0);
@@ -821,11 +835,14 @@ TEST(EndToEnd, UploadAlignQueryExportAndRestart) {
   EXPECT_EQ(history.entries(0).session_id(), s0);
   EXPECT_EQ(history.entries(0).state(), v1::SESSION_STATE_ROOT);
   EXPECT_NEAR(history.entries(0).t_asset_session().qw(), 1.0, 1e-12);
+  EXPECT_EQ(history.entries(0).supported_fraction(), 1.0);
   for (int i = 1; i < 3; ++i) {
     EXPECT_EQ(history.entries(i).state(), v1::SESSION_STATE_ALIGNED);
     EXPECT_TRUE(history.entries(i).has_t_asset_session());
     EXPECT_LT(history.entries(i).max_deviation_m(), 2.0);
     EXPECT_GT(history.entries(i).alignment_job_id(), 0);
+    EXPECT_GT(history.entries(i).supported_fraction(), 0.5);
+    EXPECT_LE(history.entries(i).supported_fraction(), 1.0);
     EXPECT_LT(history.entries(i - 1).capture_time().seconds(), history.entries(i).capture_time().seconds());
   }
 
@@ -842,6 +859,8 @@ TEST(EndToEnd, UploadAlignQueryExportAndRestart) {
   ASSERT_GE(obs.observations_size(), 2);
   EXPECT_EQ(obs.observations(0).session_id(), s0);
   EXPECT_TRUE(obs.observations(0).in_camera_view());
+  EXPECT_EQ(obs.observations(0).support(), v1::POSE_SUPPORT_STATUS_SUPPORTED);  // the root
+  for (const auto& o : obs.observations()) EXPECT_NE(o.support(), v1::POSE_SUPPORT_STATUS_UNSPECIFIED);
   EXPECT_LE(obs.observations(0).distance_m(), 6.0);
   for (int i = 1; i < obs.observations_size(); ++i) {
     EXPECT_LE(obs.observations(i - 1).capture_time().seconds(), obs.observations(i).capture_time().seconds());

@@ -236,6 +236,13 @@ inline AlignmentRecord MakeAlignment(const NewSession& session, std::int64_t ref
   EXPECT_TRUE(spline.ok()) << spline.status().ToString();
   a.T_asset_session_samples.stamps = session.trajectory.stamps;
   for (TimeNs t : session.trajectory.stamps) a.T_asset_session_samples.poses.push_back(spline->Evaluate(t));
+  for (size_t i = 0; i < session.trajectory.size(); ++i) {
+    PoseSupport s;
+    s.status = static_cast<SupportStatus>(i % 3);
+    s.gap_s = i % 5 == 4 ? std::numeric_limits<double>::infinity() : 0.5 * static_cast<double>(i);
+    if (i % 2 == 0) s.sigma_m = 0.01 * static_cast<double>(i);
+    a.support.push_back(s);
+  }
   RelativeTrajectory rel;
   rel.reference_session_id = reference_id;
   rel.T_reference_session.stamps = {t0, t0 + dt};

@@ -75,7 +75,9 @@ TEST(ArchiveIds, MigrationToVersion5KeepsIdsDropsDanglingReferencesAndNeverReuse
     EXPECT_EQ(raw.Int("SELECT count(*) FROM alignment_relative WHERE reference_session_id = " + std::to_string(deleted)),
               1);
   }
-  auto archive = OpenOrDie(dir.db());
+  ArchiveOptions v5;  // the migration step under test (later steps have their own tests)
+  v5.testing_schema_version = 5;
+  auto archive = OpenOrDie(dir.db(), v5);
   ASSERT_NE(archive, nullptr);
   EXPECT_EQ(archive->SchemaVersion(), 5);
   EXPECT_TRUE(archive->GetSession(root).ok());

@@ -24,6 +24,7 @@
 #include <gtest/gtest.h>
 
 #include "core/se3.h"
+#include "storage/blobs.h"
 #include "storage/scan_codec.h"
 #include "archive_fixtures.h"
 #include "synthetic_scan.h"
@@ -536,6 +537,15 @@ void ExpectAlignmentEq(const AlignmentRecord& g, const AlignmentRecord& e) {
   }
   EXPECT_TRUE(SE3Spline::FromParameters(g.T_asset_session).ok());
   EXPECT_EQ(g.T_asset_session_samples.stamps, e.T_asset_session_samples.stamps);
+  ASSERT_EQ(g.support.size(), e.support.size());
+  for (size_t i = 0; i < e.support.size(); ++i) {
+    EXPECT_EQ(g.support[i].status, e.support[i].status) << i;
+    EXPECT_EQ(static_cast<float>(g.support[i].gap_s), static_cast<float>(e.support[i].gap_s)) << i;
+    EXPECT_EQ(std::isnan(g.support[i].sigma_m), std::isnan(e.support[i].sigma_m)) << i;
+    if (!std::isnan(e.support[i].sigma_m)) {
+      EXPECT_FLOAT_EQ(g.support[i].sigma_m, e.support[i].sigma_m) << i;
+    }
+  }
   ASSERT_EQ(g.relative.size(), e.relative.size());
   for (size_t i = 0; i < e.relative.size(); ++i) {
     EXPECT_EQ(g.relative[i].reference_session_id, e.relative[i].reference_session_id);
@@ -624,6 +634,32 @@ TEST(ArchiveAlignment, StoreReplaceLoad) {
   EXPECT_EQ(raw.Int("SELECT count(*) FROM keyframes WHERE asset_pose IS NOT NULL AND session_id = " + sid), 0);
 }
 
+TEST(ArchiveAlignment, PoseSupportIsOptionalAndCheckedOnLoad) {
+  TempDir dir;
+  auto archive = OpenOrDie(dir.db());
+  ASSERT_NE(archive, nullptr);
+  const TwoSessions t = InsertTwoSessions(*archive);
+  AlignmentRecord a = MakeAlignment(t.target_session, t.root, 1.0, 3);
+  ASSERT_TRUE(archive->StoreAlignment(t.target, a).ok());
+  const std::string sid = std::to_string(t.target);
+  // Stored before migration 6 (NULL): loads with no support, the rest intact.
+  RawDb(dir.db()).Exec("UPDATE alignments SET support = NULL WHERE session_id = " + sid);
+  auto loaded = archive->LoadAlignment(t.target);
+  ASSERT_TRUE(loaded.ok()) << loaded.status().ToString();
+  EXPECT_TRUE(loaded->support.empty());
+  EXPECT_EQ(loaded->T_asset_session_samples.size(), a.T_asset_session_samples.size());
+  // A blob of the wrong length or with a bad status is DATA_LOSS naming it.
+  a.support.pop_back();
+  RawDb(dir.db()).SetBlob("UPDATE alignments SET support = ? WHERE session_id = " + sid, EncodePoseSupport(a.support));
+  EXPECT_EQ(archive->LoadAlignment(t.target).status().code(), StatusCode::kDataLoss);
+  Blob bad = EncodePoseSupport(MakeAlignment(t.target_session, t.root, 1.0, 3).support);
+  bad[8] = 7;  // the first status byte
+  RawDb(dir.db()).SetBlob("UPDATE alignments SET support = ? WHERE session_id = " + sid, bad);
+  auto corrupt = archive->LoadAlignment(t.target);
+  EXPECT_EQ(corrupt.status().code(), StatusCode::kDataLoss);
+  EXPECT_TRUE(Contains(corrupt.status(), "pose support")) << corrupt.status().ToString();
+}
+
 TEST(ArchiveAlignment, ValidationAndRootRules) {
   TempDir dir;
   auto archive = OpenOrDie(dir.db());
@@ -655,6 +691,12 @@ TEST(ArchiveAlignment, ValidationAndRootRules) {
   a = good;
   a.quality.figures["bad"] = std::numeric_limits<double>::infinity();
   expect(a, t.target, StatusCode::kInvalidArgument, "figures");
+  a = good;
+  a.support.pop_back();  // one per sample, or none
+  expect(a, t.target, StatusCode::kInvalidArgument, "support");
+  a = good;
+  a.support[2].gap_s = std::numeric_limits<double>::quiet_NaN();
+  expect(a, t.target, StatusCode::kInvalidArgument, "support[2].gap_s");
   a = good;
   a.state = AlignmentState::kFailed;
   expect(a, t.target, StatusCode::kInvalidArgument, "keyframe_poses");
