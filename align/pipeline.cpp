@@ -2,9 +2,11 @@
 
 #include <algorithm>
 #include <atomic>
+#include <limits>
 #include <map>
 #include <memory>
 #include <mutex>
+#include <set>
 #include <string>
 
 #include "align/aggregate_store.h"
@@ -12,6 +14,7 @@
 #include "align/candidates.h"
 #include "align/pipeline_internal.h"
 #include "align/registration.h"
+#include "core/se3.h"
 
 /// The pipeline of the paper's Figure 1, top-down (AlignWith): place-recognition
 /// candidates (align/candidates.h), registration of the aggregates (align/registration.h,
@@ -46,18 +49,49 @@ Status CheckInputs(std::span<const ReferenceSession> refs, const Session& tgt, c
   return Status::Ok();
 }
 
+/// The ScanContext-rejected, visually verified candidates of `items` in registration-stride
+/// slots where no candidate passed the fitness check yet: one per slot, the most inliers.
+/// ScanContext is egocentric and polar, so a target walking a laterally shifted route fails
+/// it at true places (distances 0.16-0.33 against psi 0.15 on low-texture shifted lab pairs),
+/// leaving holes in the support that the spline bridges blindly.
+std::vector<size_t> FallbackForHoles(const std::vector<size_t>& items, TimeNs t_begin, const PipelineOptions& o,
+                                     const AlignmentResult& res) {
+  const TimeNs stride = std::max<TimeNs>(1, FromSeconds(o.registration_stride_s));
+  std::set<TimeNs> covered;
+  for (const auto& c : res.candidates) {
+    if (c.fitness_pass) covered.insert((c.target_time - t_begin) / stride);
+  }
+  std::map<TimeNs, size_t> best;
+  for (size_t i : items) {
+    const auto& c = res.candidates[i];
+    if (c.lidar_retrieved || !c.verified || !c.lpr_run || c.lpr_pass) continue;
+    const TimeNs slot = (c.target_time - t_begin) / stride;
+    if (covered.count(slot)) continue;
+    auto it = best.find(slot);
+    if (it == best.end() || c.inliers > res.candidates[it->second].inliers) best[slot] = i;
+  }
+  std::vector<size_t> out;
+  for (const auto& [slot, i] : best) out.push_back(i);
+  return out;
+}
+
 /// LPR check (vlma modes with the ScanContext filter) and registration of the thinned
 /// candidates, one reference at a time, so only one reference's scans and aggregates are in
-/// memory. Appends the "lpr" and "register" stage reports.
+/// memory; then, where a stride slot is still without a relative pose, the ScanContext-
+/// rejected verified candidates there at the lidar-only fitness thresholds
+/// (o.lpr_fallback). Appends the "lpr", "register" and "lpr_fallback" stage reports.
 Status CheckAndRegister(std::span<const ReferenceSession> refs, SessionContext& tgt_ctx, SessionContext* single_ref_ctx,
-                        const std::vector<size_t>& todo, const PipelineOptions& o, const PipelineProgress& progress,
-                        AlignmentResult& res) {
+                        const std::vector<size_t>& todo, TimeNs t_begin, const PipelineOptions& o,
+                        const PipelineProgress& progress, AlignmentResult& res) {
   // LPR filter (vlma modes only; vma skips it, lma used it for retrieval).
   const bool vlma_mode = o.method == Method::kVlma || o.method == Method::kVlmaRigid;
   const bool lpr = vlma_mode && o.scancontext_filter;
   std::map<size_t, std::vector<size_t>> by_reference;
   for (size_t i : todo) by_reference[res.candidates[i].reference].push_back(i);
-  StageClock lpr_clock, reg_clock;
+  StageClock lpr_clock, reg_clock, fallback_clock;
+  PipelineOptions strict = o;  // the fallback has no lidar-descriptor support: the lidar-only gate
+  strict.fitness_max_mean = std::min(o.fitness_max_mean, o.lidar_only_max_mean);
+  strict.fitness_min_inlier_ratio = std::max(o.fitness_min_inlier_ratio, o.lidar_only_min_inlier_ratio);
   std::atomic<size_t> done{0};
   std::mutex progress_mutex;
   const auto on_done = [&](size_t n) {
@@ -77,10 +111,17 @@ Status CheckAndRegister(std::span<const ReferenceSession> refs, SessionContext& 
     const std::vector<size_t> checked =
         lpr ? CheckScanContext(*ctx, tgt_ctx, items, o, res, lpr_clock, on_done) : items;
     RegisterCandidates(refs[r], *ctx, tgt_ctx, checked, o, res, reg_clock, on_done);
+    if (lpr && o.lpr_fallback && !IsCancelled(o)) {
+      const std::vector<size_t> fill = FallbackForHoles(items, t_begin, o, res);
+      RegisterCandidates(refs[r], *ctx, tgt_ctx, fill, strict, res, fallback_clock, [](size_t) {});
+    }
   }
   if (IsCancelled(o)) return Cancelled("alignment cancelled");
   if (lpr) res.stages.push_back({"lpr", lpr_clock.in, lpr_clock.out, lpr_clock.ms});
   res.stages.push_back({"register", reg_clock.in, reg_clock.out, reg_clock.ms});
+  if (lpr && o.lpr_fallback) {
+    res.stages.push_back({"lpr_fallback", fallback_clock.in, fallback_clock.out, fallback_clock.ms});
+  }
   return Status::Ok();
 }
 
@@ -127,6 +168,69 @@ Status FilterCandidates(const std::vector<size_t>& chosen, const Session& tgt, c
     KeepBestSingleTransform(chosen, meas, res);
   }
   res.stages.push_back({"filter", meas.size(), res.relative.size(), MsSince(t0)});
+  return Status::Ok();
+}
+
+/// Registrations held to the stricter lidar-only gate (lidar-only candidates, and the
+/// ScanContext fallback of CheckAndRegister) that failed it but pass the ordinary gate are
+/// admitted where they agree with the spline of the relative poses accepted so far: within
+/// o.consistency_max_m at their anchor and o.consistency_max_deg, plus the filter's drift
+/// allowance per second to the nearest accepted relative pose. The strict gate is there
+/// because repetitive structure fits "well" at the wrong place; a wrong place is metres off
+/// the accepted ones, while true reverse-route bridge matches fail the strict gate by a few
+/// millimetres (mean 0.129-0.130 m against 0.125 m). Needs min_relative_poses accepted.
+/// Appends the "consistency" stage report.
+Status AdmitConsistent(const Session& tgt, const PipelineOptions& o, AlignmentResult& res) {
+  const auto t0 = Clock::now();
+  std::vector<size_t> gray;
+  std::set<TimeNs> have;
+  for (const auto& m : res.relative) have.insert(m.target_time);
+  for (size_t i = 0; i < res.candidates.size(); ++i) {
+    const auto& c = res.candidates[i];
+    const bool strict_gate = (c.lidar_retrieved && !c.verified) || (c.verified && c.lpr_run && !c.lpr_pass);
+    if (!strict_gate || !c.registered || c.fitness_pass || have.count(c.target_time)) continue;
+    if (c.fitness_mean > o.fitness_max_mean || c.fitness_inlier_ratio < o.fitness_min_inlier_ratio) continue;
+    gray.push_back(i);
+  }
+  size_t admitted = 0;
+  if (!gray.empty() && res.relative.size() >= static_cast<size_t>(std::max(2, o.min_relative_poses))) {
+    SplineFitOptions so = o.spline;
+    so.mode = SplineMode::kSpline;
+    auto fit = FitSE3Spline(res.relative, so);
+    if (!fit.ok()) return fit.status().WithContext("fitting the accepted relative poses for the consistency check");
+    std::vector<TimeNs> times(have.begin(), have.end());
+    // Best (lowest fitness mean) gray candidate per target time first.
+    std::sort(gray.begin(), gray.end(), [&](size_t a, size_t b) {
+      return res.candidates[a].fitness_mean < res.candidates[b].fitness_mean;
+    });
+    for (size_t i : gray) {
+      auto& c = res.candidates[i];
+      if (have.count(c.target_time)) continue;
+      const auto p = tgt.trajectory.At(c.target_time);
+      const Eigen::Vector3d anchor = p.ok() ? Eigen::Vector3d(p->translation()) : Eigen::Vector3d::Zero();
+      const auto it = std::lower_bound(times.begin(), times.end(), c.target_time);
+      double gap_s = std::numeric_limits<double>::infinity();
+      if (it != times.end()) gap_s = ToSeconds(*it - c.target_time);
+      if (it != times.begin()) gap_s = std::min(gap_s, ToSeconds(c.target_time - *std::prev(it)));
+      const Pose T = fit->spline.Evaluate(c.target_time);
+      const double trans = (T * anchor - c.T_frame_target * anchor).norm();
+      const double rot = RotationAngleDeg(Pose(T.inverse() * c.T_frame_target));
+      if (trans > o.consistency_max_m + o.filter.translation_drift_m_per_s * gap_s) continue;
+      if (rot > o.consistency_max_deg + o.filter.rotation_drift_deg_per_s * gap_s) continue;
+      RelativePoseMeasurement m;
+      m.target_time = c.target_time;
+      m.T_ref_target = c.T_frame_target;
+      m.anchor_target = anchor;
+      res.relative.push_back(m);
+      c.best_for_target = true;
+      c.filter_inlier = true;
+      have.insert(c.target_time);
+      ++admitted;
+    }
+    std::sort(res.relative.begin(), res.relative.end(),
+              [](const auto& a, const auto& b) { return a.target_time < b.target_time; });
+  }
+  res.stages.push_back({"consistency", gray.size(), admitted, MsSince(t0)});
   return Status::Ok();
 }
 
@@ -181,11 +285,12 @@ Result<AlignmentResult> AlignWith(std::span<const ReferenceSession> refs, const 
   Report(progress, "register", 0.1);
   const std::vector<size_t> todo = Thin(res, tgt.trajectory.begin_time(), o);
   // LPR check and map registration (+ fitness check).
-  VLMA_RETURN_IF_ERROR(CheckAndRegister(refs, tgt_ctx, single_ref_ctx, todo, o, progress, res));
+  VLMA_RETURN_IF_ERROR(CheckAndRegister(refs, tgt_ctx, single_ref_ctx, todo, tgt.trajectory.begin_time(), o, progress, res));
   // Relative pose filter.
   const std::vector<size_t> chosen = BestPerTargetTime(todo, res);
   Report(progress, "filter", 0.96);
   VLMA_RETURN_IF_ERROR(FilterCandidates(chosen, tgt, o, res));
+  if (vlma_mode && o.consistency_admission) VLMA_RETURN_IF_ERROR(AdmitConsistent(tgt, o, res));
   AssignVerdicts(res);
   const size_t needed = vlma_mode ? static_cast<size_t>(o.min_relative_poses) : 1u;
   if (res.relative.size() < needed) {

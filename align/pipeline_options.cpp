@@ -1,5 +1,7 @@
 #include "align/pipeline_options.h"
 
+#include <cmath>
+
 namespace vlma {
 
 const char* MethodName(Method m) {
@@ -46,6 +48,12 @@ Status PipelineOptions::Validate() const {
   if (min_relative_poses < 1) return InvalidArgument("min_relative_poses must be >= 1");
   if (!(lma_stride_s > 0)) return InvalidArgument("lma_stride_s must be > 0");
   if (!(registration_stride_s >= 0)) return InvalidArgument("registration_stride_s must be >= 0 s");
+  if (!(consistency_max_m > 0 && std::isfinite(consistency_max_m))) {
+    return InvalidArgument("consistency_max_m must be > 0 m");
+  }
+  if (!(consistency_max_deg > 0 && std::isfinite(consistency_max_deg))) {
+    return InvalidArgument("consistency_max_deg must be > 0 degrees");
+  }
   if (num_threads < 1 || num_threads > 256) return InvalidArgument("num_threads must be in [1, 256]");
   return Status::Ok();
 }

@@ -69,6 +69,22 @@ struct PipelineOptions {
   /// repetitive structure (girders, piers) fits "well" on the wrong bridge too.
   double lidar_only_max_mean = 0.125;   ///< m
   double lidar_only_min_inlier_ratio = 0.95;
+  /// vlma modes with the ScanContext filter: in registration-stride slots left without a
+  /// relative pose, register the visually verified candidate ScanContext rejected (the most
+  /// inliers), at the lidar-only fitness thresholds above. ScanContext is egocentric: on
+  /// laterally shifted routes it rejects true places and leaves holes in the support.
+  bool lpr_fallback = true;
+  /// vlma modes: registrations that fail only the lidar-only thresholds (lidar-only and
+  /// fallback candidates; they pass fitness_max_mean / fitness_min_inlier_ratio) are
+  /// admitted where they agree with the spline of the accepted relative poses within
+  /// consistency_max_m at their anchor and consistency_max_deg, each plus the filter's drift
+  /// allowance (filter.*_drift_*_per_s) per second to the nearest accepted relative pose.
+  /// Off by default: on the one sweep case where it acted (bridge, reverse route) it filled
+  /// the support (70 -> 100 %) but the admitted lidar-only registrations carried ~0.5 deg of
+  /// yaw error and rotation rmse rose from 0.15 to 0.35 deg (BENCHMARKS, accuracy sweep).
+  bool consistency_admission = false;
+  double consistency_max_m = 0.25;   ///< m, > 0
+  double consistency_max_deg = 1.0;  ///< degrees, > 0
   /// R of the aggregates of the fitness check; the paper uses 2R (36), equal to
   /// aggregate.radius reuses the registration's aggregates (much cheaper).
   int fitness_radius = 18;

@@ -303,8 +303,16 @@ def report(args):
         if k in meta:
             head.append(f"- {k}: {meta[k]}")
     every, shown, results_all = [], [], {}
-    for engine in engines_present(args.out):
+    engines = engines_present(args.out)
+    common = None
+    if args.common and len(engines) > 1:
+        ids = [{r["id"] for r in load_results(args.out, e)} for e in engines]
+        common = set.intersection(*ids)
+        head.append(f"- cases: only the {len(common)} cases every engine measured (--common)")
+    for engine in engines:
         results = load_results(args.out, engine)
+        if common is not None:
+            results = [r for r in results if r["id"] in common]
         results_all[engine] = results
         summary, cases = report_engine(engine, results, args)
         shown += summary
@@ -435,6 +443,8 @@ def main():
                     help="only groups whose simulated sessions are kept in OUT/sim (--keep-sim of an earlier run), "
                          "e.g. to add an engine to the cases an earlier run measured")
     ap.add_argument("--report", action="store_true", help="only write the tables")
+    ap.add_argument("--common", action="store_true",
+                    help="tables over the cases every engine measured (engines compared on the same cases)")
     ap.add_argument("--worst", type=int, default=10)
     args = ap.parse_args()
     args.seeds = parse_range(args.seeds)

@@ -73,46 +73,63 @@ TEST_F(BridgeSessions, ReverseRouteAlignsNonRigidlyWithinTenCentimetres) {
 }
 
 // A target that walks beyond the reference (the reference covers the middle 45 % of the
-// route): the poses outside are placed but flagged, never silently aligned; the supported
-// ones are right.
-TEST_F(BridgeSessions, PosesBeyondTheReferenceAreFlaggedNotSilentlyAligned) {
-  const Session ref = test::LoadOrFail(*dir_ / "session_2"), tgt = test::LoadOrFail(*dir_ / "session_0");
-  auto r = AlignSessions(ref, tgt, PipelineOptions{});
-  ASSERT_TRUE(r.ok()) << r.status().ToString();
-  ASSERT_EQ(r->status, AlignmentResult::Status::kAligned) << r->message;
-  ASSERT_EQ(r->support.size(), r->aligned.size());
+// route): poses the relative poses do not reach are placed but flagged, never silently
+// aligned; the supported ones are right. Flags follow the accepted relative poses:
+// supported within max_gap_s of one, extrapolated outside their span.
+size_t CheckSupportFlags(const Session& ref, const Session& tgt, const PipelineOptions& o, const char* label,
+                         AlignmentResult* out = nullptr) {
+  auto r = AlignSessions(ref, tgt, o);
+  EXPECT_TRUE(r.ok()) << r.status().ToString();
+  if (!r.ok()) return 0;
+  EXPECT_EQ(r->status, AlignmentResult::Status::kAligned) << r->message;
+  EXPECT_EQ(r->support.size(), r->aligned.size());
+  if (r->relative.empty() || r->support.size() != r->aligned.size()) return 0;
   const SupportSummary& s = r->support_summary;
-  std::printf("target beyond a partial reference: %zu supported, %zu extrapolated, %zu unsupported (%s)\n", s.supported,
-              s.extrapolated, s.unsupported, r->message.c_str());
-  EXPECT_EQ(r->support.front().status, SupportStatus::kExtrapolated);
-  EXPECT_EQ(r->support.back().status, SupportStatus::kExtrapolated);
-  EXPECT_GT(s.supported, 0u);
-  EXPECT_GT(s.extrapolated, 0u);
-  // The flags follow the accepted relative poses: supported within max_gap_s of one,
-  // extrapolated outside their span.
-  ASSERT_FALSE(r->relative.empty());
+  std::printf("target beyond a partial reference, %s: %zu supported, %zu extrapolated, %zu unsupported (%s)\n", label,
+              s.supported, s.extrapolated, s.unsupported, r->message.c_str());
   TimeNs first = r->relative.front().target_time, last = first;
   for (const auto& m : r->relative) first = std::min(first, m.target_time), last = std::max(last, m.target_time);
-  const double max_gap = PipelineOptions{}.support.max_gap_s;
   for (size_t i = 0; i < r->support.size(); ++i) {
     const TimeNs t = r->aligned.stamps[i];
     const SupportStatus st = r->support[i].status;
-    EXPECT_TRUE(st != SupportStatus::kSupported || r->support[i].gap_s <= max_gap) << i;
+    EXPECT_TRUE(st != SupportStatus::kSupported || r->support[i].gap_s <= o.support.max_gap_s) << i;
     EXPECT_TRUE(st != SupportStatus::kExtrapolated || t < first || t > last) << i;
   }
-  EXPECT_NE(r->message.find("extrapolated"), std::string::npos) << r->message;
   auto ate = ComputeAlignedAte(r->aligned, *tgt.ground_truth, ref.trajectory, *ref.ground_truth);
-  ASSERT_TRUE(ate.ok()) << ate.status().ToString();
+  EXPECT_TRUE(ate.ok()) << ate.status().ToString();
+  if (!ate.ok()) return 0;
   size_t checked = 0;
   for (const AtePose& e : ate->poses) {
     const size_t i = static_cast<size_t>(
         std::lower_bound(r->aligned.stamps.begin(), r->aligned.stamps.end(), e.stamp) - r->aligned.stamps.begin());
-    ASSERT_LT(i, r->support.size());
-    if (r->support[i].status != SupportStatus::kSupported) continue;
+    EXPECT_LT(i, r->support.size());
+    if (i >= r->support.size() || r->support[i].status != SupportStatus::kSupported) continue;
     ++checked;
-    EXPECT_LE(e.error_m, 0.20) << "supported pose at " << ToSeconds(e.stamp - tgt.trajectory.begin_time()) << " s";
+    EXPECT_LE(e.error_m, 0.20) << label << ": supported pose at " << ToSeconds(e.stamp - tgt.trajectory.begin_time())
+                               << " s";
   }
   EXPECT_GT(checked, 0u);
+  EXPECT_TRUE(s.extrapolated == 0 || r->message.find("extrapolated") != std::string::npos) << r->message;
+  if (out) *out = *r;
+  return s.supported;
+}
+
+TEST_F(BridgeSessions, PosesBeyondTheReferenceAreFlaggedNotSilentlyAligned) {
+  const Session ref = test::LoadOrFail(*dir_ / "session_2"), tgt = test::LoadOrFail(*dir_ / "session_0");
+  // Without the support-filling stages the relative poses stop short of the target's ends:
+  // those poses must be flagged.
+  PipelineOptions plain;
+  plain.lpr_fallback = false;
+  plain.consistency_admission = false;
+  AlignmentResult r;
+  const size_t plain_supported = CheckSupportFlags(ref, tgt, plain, "no fallback", &r);
+  ASSERT_FALSE(r.support.empty());
+  EXPECT_EQ(r.support.front().status, SupportStatus::kExtrapolated);
+  EXPECT_EQ(r.support.back().status, SupportStatus::kExtrapolated);
+  EXPECT_GT(r.support_summary.extrapolated, 0u);
+  // The defaults (ScanContext fallback, consistency admission) support at least as many
+  // poses, every supported one still within 0.20 m.
+  EXPECT_GE(CheckSupportFlags(ref, tgt, PipelineOptions{}, "defaults"), plain_supported);
 }
 
 TEST_F(BridgeSessions, ForeignStructureIsNoOverlap) {
