@@ -406,7 +406,7 @@ v1::PoseSupportStatus ObservationSupport(Archive& archive, const SessionRecord& 
   if (s.alignment_state == AlignmentState::kRoot) return v1::POSE_SUPPORT_STATUS_SUPPORTED;
   Result<AlignmentRecord> a = archive.LoadAlignment(s.id);
   if (!a.ok() || a->support.empty()) return v1::POSE_SUPPORT_STATUS_UNSPECIFIED;
-  return ToProto(a->support[a->T_asset_session_samples.NearestIndex(stamp)].status);
+  return server::ToProto(a->support[a->T_asset_session_samples.NearestIndex(stamp)].status);
 }
 
 }  // namespace
