@@ -1,5 +1,7 @@
 #include "align/pipeline_options.h"
 
+#include <cmath>
+
 namespace vlma {
 
 const char* MethodName(Method m) {
@@ -32,6 +34,7 @@ Status PipelineOptions::Validate() const {
   VLMA_RETURN_IF_ERROR(depth.Validate().WithContext("depth"));
   VLMA_RETURN_IF_ERROR(filter.Validate().WithContext("filter"));
   VLMA_RETURN_IF_ERROR(spline.Validate().WithContext("spline"));
+  VLMA_RETURN_IF_ERROR(support.Validate());
   if (vpr_candidates < 1 || vpr_candidates > 20) return InvalidArgument("vpr_candidates must be in [1, 20]");
   if (!(scancontext_max_distance > 0 && scancontext_max_distance <= 1)) {
     return InvalidArgument("scancontext_max_distance must be in (0, 1]");
@@ -49,6 +52,12 @@ Status PipelineOptions::Validate() const {
   if (min_relative_poses < 1) return InvalidArgument("min_relative_poses must be >= 1");
   if (!(lma_stride_s > 0)) return InvalidArgument("lma_stride_s must be > 0");
   if (!(registration_stride_s >= 0)) return InvalidArgument("registration_stride_s must be >= 0 s");
+  if (!(consistency_max_m > 0 && std::isfinite(consistency_max_m))) {
+    return InvalidArgument("consistency_max_m must be > 0 m");
+  }
+  if (!(consistency_max_deg > 0 && std::isfinite(consistency_max_deg))) {
+    return InvalidArgument("consistency_max_deg must be > 0 degrees");
+  }
   if (num_threads < 1 || num_threads > 256) return InvalidArgument("num_threads must be in [1, 256]");
   return Status::Ok();
 }

@@ -3,6 +3,7 @@
 
 #include <unistd.h>
 
+#include <algorithm>
 #include <cstdio>
 #include <filesystem>
 
@@ -26,16 +27,17 @@ double Ate(const AlignmentResult& r, const Session& ref, const Session& tgt) {
   return ate.ok() ? ate->rmse : 1e9;
 }
 
-// Bridge: session 0, session 1 walked in reverse, session 2 of a different structure.
+// Bridge: session 0, session 1 walked in reverse, session 2 the middle 45 % of the route,
+// session 3 of a different structure.
 class BridgeSessions : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
     sim::SimOptions o;
     o.scene = sim::SceneKind::kBridge;
     o.seed = 21;
-    o.sessions = 3;
+    o.sessions = 4;
     o.duration = 16;
-    o.routes = {sim::RouteMode::kSame, sim::RouteMode::kReverse};
+    o.routes = {sim::RouteMode::kSame, sim::RouteMode::kReverse, sim::RouteMode::kPartial};
     o.foreign = true;
     auto r = test::CachedSimulation(o);
     ASSERT_TRUE(r.ok()) << r.status().ToString();
@@ -65,10 +67,74 @@ TEST_F(BridgeSessions, ReverseRouteAlignsNonRigidlyWithinTenCentimetres) {
   // Every stage reports.
   EXPECT_GE(r->stages.size(), 6u);
   for (const auto& s : r->stages) EXPECT_GE(s.time_ms, 0.0) << s.name;
+  // Every placed pose says how well it is supported.
+  ASSERT_EQ(r->support.size(), r->aligned.size());
+  EXPECT_EQ(r->support_summary.total(), r->aligned.size());
+  EXPECT_GT(r->support_summary.supported_fraction(), 0.8);
+}
+
+// A target that walks beyond the reference (the reference covers the middle 45 % of the
+// route): poses the relative poses do not reach are placed but flagged, never silently
+// aligned; the supported ones are right. Flags follow the accepted relative poses:
+// supported within max_gap_s of one, extrapolated outside their span.
+size_t CheckSupportFlags(const Session& ref, const Session& tgt, const PipelineOptions& o, const char* label,
+                         AlignmentResult* out = nullptr) {
+  auto r = AlignSessions(ref, tgt, o);
+  EXPECT_TRUE(r.ok()) << r.status().ToString();
+  if (!r.ok()) return 0;
+  EXPECT_EQ(r->status, AlignmentResult::Status::kAligned) << r->message;
+  EXPECT_EQ(r->support.size(), r->aligned.size());
+  if (r->relative.empty() || r->support.size() != r->aligned.size()) return 0;
+  const SupportSummary& s = r->support_summary;
+  std::printf("target beyond a partial reference, %s: %zu supported, %zu extrapolated, %zu unsupported (%s)\n", label,
+              s.supported, s.extrapolated, s.unsupported, r->message.c_str());
+  TimeNs first = r->relative.front().target_time, last = first;
+  for (const auto& m : r->relative) first = std::min(first, m.target_time), last = std::max(last, m.target_time);
+  for (size_t i = 0; i < r->support.size(); ++i) {
+    const TimeNs t = r->aligned.stamps[i];
+    const SupportStatus st = r->support[i].status;
+    EXPECT_TRUE(st != SupportStatus::kSupported || r->support[i].gap_s <= o.support.max_gap_s) << i;
+    EXPECT_TRUE(st != SupportStatus::kExtrapolated || t < first || t > last) << i;
+  }
+  auto ate = ComputeAlignedAte(r->aligned, *tgt.ground_truth, ref.trajectory, *ref.ground_truth);
+  EXPECT_TRUE(ate.ok()) << ate.status().ToString();
+  if (!ate.ok()) return 0;
+  size_t checked = 0;
+  for (const AtePose& e : ate->poses) {
+    const size_t i = static_cast<size_t>(
+        std::lower_bound(r->aligned.stamps.begin(), r->aligned.stamps.end(), e.stamp) - r->aligned.stamps.begin());
+    EXPECT_LT(i, r->support.size());
+    if (i >= r->support.size() || r->support[i].status != SupportStatus::kSupported) continue;
+    ++checked;
+    EXPECT_LE(e.error_m, 0.20) << label << ": supported pose at " << ToSeconds(e.stamp - tgt.trajectory.begin_time())
+                               << " s";
+  }
+  EXPECT_GT(checked, 0u);
+  EXPECT_TRUE(s.extrapolated == 0 || r->message.find("extrapolated") != std::string::npos) << r->message;
+  if (out) *out = *r;
+  return s.supported;
+}
+
+TEST_F(BridgeSessions, PosesBeyondTheReferenceAreFlaggedNotSilentlyAligned) {
+  const Session ref = test::LoadOrFail(*dir_ / "session_2"), tgt = test::LoadOrFail(*dir_ / "session_0");
+  // Without the support-filling stages the relative poses stop short of the target's ends:
+  // those poses must be flagged.
+  PipelineOptions plain;
+  plain.lpr_fallback = false;
+  plain.consistency_admission = false;
+  AlignmentResult r;
+  const size_t plain_supported = CheckSupportFlags(ref, tgt, plain, "no fallback", &r);
+  ASSERT_FALSE(r.support.empty());
+  EXPECT_EQ(r.support.front().status, SupportStatus::kExtrapolated);
+  EXPECT_EQ(r.support.back().status, SupportStatus::kExtrapolated);
+  EXPECT_GT(r.support_summary.extrapolated, 0u);
+  // The defaults (ScanContext fallback, consistency admission) support at least as many
+  // poses, every supported one still within 0.20 m.
+  EXPECT_GE(CheckSupportFlags(ref, tgt, PipelineOptions{}, "defaults"), plain_supported);
 }
 
 TEST_F(BridgeSessions, ForeignStructureIsNoOverlap) {
-  const Session ref = test::LoadOrFail(*dir_ / "session_0"), tgt = test::LoadOrFail(*dir_ / "session_2");
+  const Session ref = test::LoadOrFail(*dir_ / "session_0"), tgt = test::LoadOrFail(*dir_ / "session_3");
   auto r = AlignSessions(ref, tgt, PipelineOptions{});
   ASSERT_TRUE(r.ok()) << r.status().ToString();
   EXPECT_EQ(r->status, AlignmentResult::Status::kNoOverlap) << r->message;
