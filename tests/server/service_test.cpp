@@ -790,7 +790,9 @@ TEST(EndToEnd, UploadAlignQueryExportAndRestart) {
     for (const auto& s : a.support()) {
       EXPECT_NE(s.status(), v1::POSE_SUPPORT_STATUS_UNSPECIFIED);
       supported += s.status() == v1::POSE_SUPPORT_STATUS_SUPPORTED;
-      if (s.status() == v1::POSE_SUPPORT_STATUS_SUPPORTED) EXPECT_LE(s.gap_s(), 3.0);
+      if (s.status() == v1::POSE_SUPPORT_STATUS_SUPPORTED) {
+        EXPECT_LE(s.gap_s(), 3.0);
+      }
     }
     EXPECT_EQ(a.quality().supported_poses(), supported);
     EXPECT_EQ(a.quality().supported_poses() + a.quality().extrapolated_poses() + a.quality().unsupported_poses(),
