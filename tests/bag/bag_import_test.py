@@ -226,8 +226,18 @@ def scenario_upload(fx):
             m = re.search(r"grpc=(\S+)", line or "")
             addr = m.group(1) if m else None
         check(addr is not None, "vlma-server did not print its listening line")
-        cli = lambda *a: run([f"{fx.bin}/vlma", "--server", addr, "--timeout", "120", *a])  # noqa: E731
-        r = cli("create-asset", "bridge")
+        # The server needs tokens (its default): an admin creates the asset, an uploader uploads.
+        tokens = {}
+        for role in ("admin", "uploader"):
+            t = run([f"{fx.bin}/vlma-server", "token", "create", "--data-dir", data, "--role", role, "--name", role])
+            check(t.returncode == 0, f"vlma-server token create: exit {t.returncode}\n{t.stdout}\n{t.stderr}")
+            tokens[role] = t.stdout.strip().splitlines()[-1]
+
+        def cli(*a, role="uploader"):
+            env = dict(os.environ, VLMA_TOKEN=tokens[role])
+            return run([f"{fx.bin}/vlma", "--server", addr, "--timeout", "120", *a], env=env)
+
+        r = cli("create-asset", "bridge", role="admin")
         check(r.returncode == 0, f"create-asset: {r.stderr}")
         r = cli("upload", bag, "--asset", "bridge", "--json")
         check(r.returncode == 0, f"vlma upload BAG: exit {r.returncode}\n{r.stdout}\n{r.stderr}")
