@@ -3,6 +3,7 @@
 // voxel kept), session filters, versions, bad requests; and GetServerInfo's route list.
 #include "server/map_tiles.h"
 
+#include <grpcpp/server_context.h>
 #include <gtest/gtest.h>
 
 #include <cstring>
@@ -290,10 +291,15 @@ TEST(ServerInfo, ListsEveryRestRouteOfTheService) {
   const fs::path dir = FreshDir("info");
   ServerOptions o;
   o.data_dir = dir;
+  o.auth.required = false;  // called directly, without a transport: no token to present
   auto service = AlignmentServiceImpl::Create(o);
   ASSERT_TRUE(service.ok()) << service.status().ToString();
+  grpc::ServerContext ctx;
+  const v1::GetServerInfoRequest request;
   v1::ServerInfo info;
-  ASSERT_TRUE((*service)->GetServerInfo(nullptr, nullptr, &info).ok());
+  const grpc::Status got = (*service)->GetServerInfo(&ctx, &request, &info);
+  ASSERT_TRUE(got.ok()) << got.error_message();
+  EXPECT_EQ(info.caller().role(), v1::TOKEN_ROLE_ADMIN) << "without authentication every caller is an admin";
   EXPECT_FALSE(info.version().empty());
   std::map<std::string, std::string> routes;
   for (const v1::ApiRoute& r : info.routes()) routes[r.rpc()] = r.http_method() + " " + r.path();
