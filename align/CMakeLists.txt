@@ -7,7 +7,8 @@ if(VLMA_ALIGN_SOURCES)
   add_library(vlma_align ${VLMA_ALIGN_SOURCES})
   target_include_directories(vlma_align PUBLIC ${PROJECT_SOURCE_DIR})
   target_include_directories(vlma_align SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+  find_package(ZLIB REQUIRED)  # CRC-32 of serialized vocabularies
   target_link_libraries(vlma_align PUBLIC vlma_io vlma_core
-    PRIVATE ${OpenCV_LIBS} Ceres::ceres OpenMP::OpenMP_CXX)
+    PRIVATE ${OpenCV_LIBS} Ceres::ceres OpenMP::OpenMP_CXX ZLIB::ZLIB)
 endif()
 add_subdirectory(changes)

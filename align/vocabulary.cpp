@@ -8,6 +8,8 @@
 #include <random>
 #include <string>
 
+#include <zlib.h>
+
 namespace vlma {
 namespace {
 
@@ -38,22 +40,15 @@ std::uint64_t Fnv1a64(std::span<const std::uint8_t> bytes) {
   return h;
 }
 
-constexpr std::array<std::uint32_t, 256> MakeCrcTable() {
-  std::array<std::uint32_t, 256> table{};
-  for (std::uint32_t i = 0; i < 256; ++i) {
-    std::uint32_t c = i;
-    for (int k = 0; k < 8; ++k) c = (c & 1u) ? 0xEDB88320u ^ (c >> 1) : c >> 1;
-    table[i] = c;
-  }
-  return table;
-}
-
-/// CRC-32 (IEEE 802.3, the zlib/PNG polynomial).
+/// CRC-32 (IEEE 802.3, the zlib/PNG polynomial), by zlib.
 std::uint32_t Crc32(std::span<const std::uint8_t> bytes) {
-  static constexpr std::array<std::uint32_t, 256> kTable = MakeCrcTable();
-  std::uint32_t c = 0xFFFFFFFFu;
-  for (std::uint8_t b : bytes) c = kTable[(c ^ b) & 0xFFu] ^ (c >> 8);
-  return c ^ 0xFFFFFFFFu;
+  uLong c = ::crc32(0L, Z_NULL, 0);
+  for (size_t done = 0; done < bytes.size();) {  // zlib takes uInt lengths
+    const auto n = static_cast<uInt>(std::min<size_t>(bytes.size() - done, 1u << 30));
+    c = ::crc32(c, bytes.data() + done, n);
+    done += n;
+  }
+  return static_cast<std::uint32_t>(c);
 }
 
 bool SaneShape(std::uint64_t branching, std::uint64_t depth) {
