@@ -291,12 +291,23 @@ class Browser:
         self.shots.append(path)
         log(f"screenshot {path}")
 
-    def click(self, css):
+    def click(self, css, timeout=20):
+        """Clicks the element `css` selects. Lists the page re-renders while a job runs (the
+        jobs table) replace their rows between finding and clicking: found again then, as a
+        person's second click would, until `timeout` s."""
+        from selenium.common.exceptions import NoSuchElementException, StaleElementReferenceException
         from selenium.webdriver.common.by import By
-        el = self.d.find_element(By.CSS_SELECTOR, css)
-        self.js("arguments[0].scrollIntoView({block: 'center'})", el)
-        el.click()
-        return el
+        deadline = time.time() + timeout
+        while True:
+            try:
+                el = self.d.find_element(By.CSS_SELECTOR, css)
+                self.js("arguments[0].scrollIntoView({block: 'center'})", el)
+                el.click()
+                return el
+            except (NoSuchElementException, StaleElementReferenceException):
+                if time.time() > deadline:
+                    raise
+                time.sleep(0.2)
 
     def click_map(self, canvas_id, x, y):
         """Clicks the asset-frame point (x, y) on a map canvas (its data-view: cx, cy, px/m)."""
