@@ -10,12 +10,17 @@ ARG DEBIAN_FRONTEND=noninteractive
 # Parallel compile jobs (setup.sh's VLMA_JOBS; default: all cores of the builder).
 ARG VLMA_JOBS=
 WORKDIR /src
+# The packages first, in a layer of their own: it stays cached while the sources change.
+# As root setup.sh runs apt-get itself (no sudo); only the build packages (no chromium,
+# gtest or python test tools).
+COPY scripts/setup.sh scripts/setup.sh
+RUN VLMA_SETUP_PACKAGES=build VLMA_SETUP_ONLY=packages scripts/setup.sh \
+ && rm -rf /var/lib/apt/lists/* /var/cache/apt/archives/*.deb
 COPY . .
-# As root setup.sh runs apt-get itself (no sudo). Only the three shipped programs are
-# built (no tests, benchmarks or fuzz targets), stripped, and the Debian packages owning
-# the shared libraries they load are listed for the runtime stage
-# (docker/runtime-packages.sh: ELF NEEDED -> ldd -> dpkg -S).
-RUN VLMA_BUILD_DIR=build VLMA_JOBS="${VLMA_JOBS:-$(nproc)}" VLMA_CMAKE_ARGS=-DVLMA_BUILD_TESTS=OFF \
+# Only the three shipped programs are built (no tests, benchmarks or fuzz targets),
+# stripped, and the Debian packages owning the shared libraries they load are listed for
+# the runtime stage (docker/runtime-packages.sh: ELF NEEDED -> ldd -> dpkg -S).
+RUN VLMA_SETUP_PACKAGES=build VLMA_BUILD_DIR=build VLMA_JOBS="${VLMA_JOBS:-$(nproc)}" VLMA_CMAKE_ARGS=-DVLMA_BUILD_TESTS=OFF \
       VLMA_TARGETS="vlma-server vlma vlma-sim" scripts/setup.sh \
  && mkdir -p /out \
  && strip --strip-all -o /out/vlma-server build/bin/vlma-server \

@@ -42,7 +42,11 @@ mkdir -p "$WORK"
 if ! "${PODMAN[@]}" image exists debian:12; then
   say "making debian:12 with debootstrap --variant=minbase bookworm"
   rm -rf "$WORK/rootfs"
-  debootstrap --variant=minbase bookworm "$WORK/rootfs" http://deb.debian.org/debian > "$WORK/debootstrap.log"
+  # The Debian mirror apt already uses (no registry, no other network).
+  MIRROR=$(sed -n 's/^URIs: *//p' /etc/apt/sources.list.d/*.sources 2>/dev/null | grep -v security | head -1)
+  [ -n "$MIRROR" ] || MIRROR=$(awk '$1 == "deb" && $2 !~ /security/ { print $2; exit }' /etc/apt/sources.list 2>/dev/null)
+  say "debootstrap mirror: ${MIRROR:=http://deb.debian.org/debian}"
+  debootstrap --variant=minbase bookworm "$WORK/rootfs" "$MIRROR" > "$WORK/debootstrap.log"
   rm -rf "$WORK/rootfs/var/cache/apt/archives/"*.deb "$WORK/rootfs/var/lib/apt/lists/"*
   tar -C "$WORK/rootfs" -c . | "${PODMAN[@]}" import - debian:12 > /dev/null
   rm -rf "$WORK/rootfs"

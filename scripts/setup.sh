@@ -4,14 +4,13 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-PACKAGES=(
+# BUILD_PACKAGES build the programs; TEST_PACKAGES only the tests (CI installs both: PACKAGES).
+BUILD_PACKAGES=(
   build-essential cmake ninja-build pkg-config git ca-certificates
   libeigen3-dev libopencv-dev libpcl-dev libceres-dev libsqlite3-dev
-  libgtest-dev libgmock-dev
   libgrpc++-dev libgrpc-dev libprotobuf-dev protobuf-compiler protobuf-compiler-grpc
   golang-github-gogo-googleapis-dev  # only for google/api/{annotations,http}.proto
   libcpp-httplib-dev                 # REST/HTTP server of vlma-server (server/)
-  chromium chromium-driver python3-selenium  # browser tests of the web page, demo screenshot
   zlib1g-dev curl python3
   libcli11-dev                       # command lines of vlma and vlma-sim (subcommands, --help)
   libyaml-cpp-dev                    # YAML of ROS camera_info, Kalibr, metadata.yaml, rosbag2
@@ -22,11 +21,18 @@ PACKAGES=(
   libsensor-msgs-dev libnav-msgs-dev libgeometry-msgs-dev libtf2-msgs-dev
   liblz4-dev libzstd-dev             # MCAP chunk compression
   libarchive-dev                     # the upload tar reader (server/tar_reader.cpp)
+)
+TEST_PACKAGES=(
+  libgtest-dev libgmock-dev
+  chromium chromium-driver python3-selenium  # browser tests of the web page, demo screenshot
   openssl                            # tests: CAs and certificates for TLS / mutual TLS
   # Bag tests: bags written by Debian's python3-rosbag; images decoded by PIL; MCAP by npm.
   python3-rosbag python3-sensor-msgs python3-nav-msgs python3-geometry-msgs python3-tf2-msgs
   python3-pil                        # (node and npm come with the machine; the MCAP tests skip without them)
 )
+PACKAGES=("${BUILD_PACKAGES[@]}" "${TEST_PACKAGES[@]}")
+# VLMA_SETUP_PACKAGES=build: only BUILD_PACKAGES (the image build, -DVLMA_BUILD_TESTS=OFF).
+[ "${VLMA_SETUP_PACKAGES:-all}" = build ] && PACKAGES=("${BUILD_PACKAGES[@]}")
 
 missing=()
 for p in "${PACKAGES[@]}"; do
@@ -41,6 +47,8 @@ if [ ${#missing[@]} -gt 0 ]; then
 else
   echo "[setup] all ${#PACKAGES[@]} Debian packages present"
 fi
+# VLMA_SETUP_ONLY=packages: stop here (the image's cached package layer).
+[ "${VLMA_SETUP_ONLY:-}" = packages ] && exit 0
 
 BUILD_DIR=${VLMA_BUILD_DIR:-build}
 if [ ! -f "$BUILD_DIR/build.ninja" ]; then
