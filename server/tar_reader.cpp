@@ -5,8 +5,12 @@
 // own extraction.
 #include <archive.h>
 #include <archive_entry.h>
+#include <fcntl.h>
+#include <unistd.h>
 
 #include <algorithm>
+#include <cerrno>
+#include <cstring>
 #include <fstream>
 #include <memory>
 #include <set>
@@ -18,6 +22,39 @@ namespace vlma::server {
 namespace {
 
 namespace fs = std::filesystem;
+
+/// A full disk (ENOSPC, EDQUOT) is DiskFull without the path (clients see the message);
+/// any other failure INTERNAL naming it.
+Status WriteError(const std::string& what, const fs::path& path, int e) {
+  if (e == ENOSPC || e == EDQUOT) return DiskFull("no space left on the data volume to unpack the upload (" + what + ")");
+  return Internal(what + " " + path.string() + ": " + std::strerror(e));
+}
+
+/// A file descriptor closed on scope exit (unless Close() was called).
+struct OutFile {
+  int fd = -1;
+  ~OutFile() {
+    if (fd >= 0) ::close(fd);
+  }
+  int Close() {
+    const int r = ::close(fd);
+    fd = -1;
+    return r;
+  }
+};
+
+Status WriteAll(int fd, const char* data, size_t n, const fs::path& path) {
+  while (n > 0) {
+    const ssize_t w = ::write(fd, data, n);
+    if (w < 0) {
+      if (errno == EINTR) continue;
+      return WriteError("cannot write", path, errno);
+    }
+    data += w;
+    n -= static_cast<size_t>(w);
+  }
+  return Status::Ok();
+}
 
 Status BadEntry(size_t index, const std::string& name, const std::string& why) {
   return InvalidArgument("tar entry " + std::to_string(index) + (name.empty() ? "" : " '" + name + "'") + ": " + why);
@@ -133,7 +170,7 @@ class Reader {
     if (files_.count(name)) return BadEntry(index_, raw, "a file of that name was extracted before");
     std::error_code ec;
     fs::create_directories(dest_ / name, ec);
-    if (ec) return Internal("cannot create " + (dest_ / name).string() + ": " + ec.message());
+    if (ec) return WriteError("cannot create", dest_ / name, ec.value());
     ++stats_.directories;
     return Status::Ok();
   }
@@ -152,10 +189,10 @@ class Reader {
     const fs::path target = dest_ / name;
     std::error_code ec;
     fs::create_directories(target.parent_path(), ec);
-    if (ec) return Internal("cannot create " + target.parent_path().string() + ": " + ec.message());
+    if (ec) return WriteError("cannot create", target.parent_path(), ec.value());
     if (fs::exists(fs::symlink_status(target, ec))) return BadEntry(index_, raw, "exists already (directory?)");
-    std::ofstream out(target, std::ios::binary | std::ios::trunc);
-    if (!out) return Internal("cannot create " + target.string());
+    OutFile out{::open(target.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644)};
+    if (out.fd < 0) return WriteError("cannot create", target, errno);
     std::uint64_t written = 0;
     for (;;) {
       const void* data = nullptr;
@@ -174,11 +211,10 @@ class Reader {
       if (offset < 0 || static_cast<std::uint64_t>(offset) != written || written + n > size) {
         return BadEntry(index_, raw, "data does not match its declared size (sparse?)");
       }
-      out.write(static_cast<const char*>(data), static_cast<std::streamsize>(n));
+      VLMA_RETURN_IF_ERROR(WriteAll(out.fd, static_cast<const char*>(data), n, target));
       written += n;
     }
-    out.close();
-    if (!out) return Internal("cannot write " + target.string());
+    if (out.Close() != 0) return WriteError("cannot write", target, errno);
     if (written != size) {
       return BadEntry(index_, raw, "truncated: " + std::to_string(written) + " of " + std::to_string(size) +
                                        " bytes present");
@@ -210,7 +246,7 @@ Result<TarExtractStats> ExtractTar(const fs::path& tar_file, const fs::path& des
   }
   std::error_code ec;
   fs::create_directories(dest, ec);
-  if (ec) return Internal("cannot create " + dest.string() + ": " + ec.message());
+  if (ec) return WriteError("cannot create", dest, ec.value());
   if (archive_read_open_filename(a.get(), tar_file.c_str(), 64 * 1024) != ARCHIVE_OK) {
     const char* why = archive_error_string(a.get());
     const std::string text = why ? why : "";

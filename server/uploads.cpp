@@ -601,11 +601,12 @@ Result<v1::Upload> UploadManager::Commit(std::int64_t upload_id) {
                               std::to_string(row.received_bytes) + " before committing");
   }
   e->committing = true;
-  VLMA_RETURN_IF_ERROR(UpdateMeta(*e, MetaPath(upload_id), [](v1::Upload& m) {
-    m.set_state(v1::UPLOAD_STATE_COMMITTING);
-  }));
+  // A failure here (a full disk: no room for the small .pb) is transient like the rest:
+  // FailCommit returns the upload to RECEIVING instead of leaving it COMMITTING.
+  Status s = UpdateMeta(*e, MetaPath(upload_id), [](v1::Upload& m) { m.set_state(v1::UPLOAD_STATE_COMMITTING); });
+  if (!s.ok()) return FailCommit(upload_id, *e, s);
   std::int64_t session_id = 0;
-  Status s = Ingest(upload_id, *e, &session_id);
+  s = Ingest(upload_id, *e, &session_id);
   if (!s.ok()) return FailCommit(upload_id, *e, s);
   s = archive_->SetUploadState(Id(upload_id), UploadState::kCommitted);
   if (!s.ok()) return FailCommit(upload_id, *e, s);
