@@ -59,14 +59,13 @@ find_package(ZLIB REQUIRED)
 # vlma_tar: the upload archive format (server/tar.h): the deterministic ustar writer (the
 # vlma client links it too) and the reader on libarchive (Debian libarchive-dev).
 find_package(LibArchive REQUIRED)
-add_library(vlma_tar tar.cpp tar_reader.cpp)
+add_library(vlma_tar tar.cpp tar_reader.cpp files.cpp)  # files.cpp: durable writes, errno -> status
 target_include_directories(vlma_tar PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(vlma_tar PUBLIC vlma_core PRIVATE LibArchive::LibArchive)
 
 add_library(vlma_service
   auth.cpp
   convert.cpp
-  files.cpp
   jobs.cpp
   map_tiles.cpp
   queries.cpp

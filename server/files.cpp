@@ -13,12 +13,7 @@ namespace {
 
 namespace fs = std::filesystem;
 
-/// A full disk (ENOSPC, EDQUOT) is DiskFull without the path; anything else INTERNAL naming it.
-Status Errno(const std::string& what, const fs::path& path) {
-  const int e = errno;
-  if (e == ENOSPC || e == EDQUOT) return DiskFull("no space left on the data volume (" + what + " a file)");
-  return Internal(what + " " + path.string() + ": " + std::strerror(e));
-}
+Status Errno(const std::string& what, const fs::path& path) { return FileError(what, path, errno); }
 
 /// Closes the descriptor on scope exit.
 struct Fd {
@@ -42,6 +37,11 @@ Status WriteAll(int fd, std::string_view data, std::uint64_t offset, const fs::p
 }
 
 }  // namespace
+
+Status FileError(const std::string& what, const fs::path& path, int error) {
+  if (error == ENOSPC || error == EDQUOT) return DiskFull("no space left on the data volume (" + what + " a file)");
+  return Internal(what + " " + path.string() + ": " + std::strerror(error));
+}
 
 Status WriteFileAtomic(const fs::path& path, std::string_view data) {
   const fs::path tmp = path.string() + ".tmp" + std::to_string(::getpid());

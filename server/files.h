@@ -12,6 +12,10 @@
 
 namespace vlma::server {
 
+/// The status of a failed file operation `what` ("cannot write") on `path` with errno
+/// `error`: ENOSPC / EDQUOT are DiskFull without the path, the rest INTERNAL naming it.
+Status FileError(const std::string& what, const std::filesystem::path& path, int error);
+
 /// Writes `data` to `path` atomically: a temporary file beside it, fsync, rename, fsync of
 /// the directory. Readers see the old or the new content, never a mix. INTERNAL naming the
 /// path on failure.

@@ -10,25 +10,18 @@
 
 #include <algorithm>
 #include <cerrno>
-#include <cstring>
 #include <fstream>
 #include <memory>
 #include <set>
 #include <system_error>
 
+#include "server/files.h"
 #include "server/tar.h"
 
 namespace vlma::server {
 namespace {
 
 namespace fs = std::filesystem;
-
-/// A full disk (ENOSPC, EDQUOT) is DiskFull without the path (clients see the message);
-/// any other failure INTERNAL naming it.
-Status WriteError(const std::string& what, const fs::path& path, int e) {
-  if (e == ENOSPC || e == EDQUOT) return DiskFull("no space left on the data volume to unpack the upload (" + what + ")");
-  return Internal(what + " " + path.string() + ": " + std::strerror(e));
-}
 
 /// A file descriptor closed on scope exit (unless Close() was called).
 struct OutFile {
@@ -48,7 +41,7 @@ Status WriteAll(int fd, const char* data, size_t n, const fs::path& path) {
     const ssize_t w = ::write(fd, data, n);
     if (w < 0) {
       if (errno == EINTR) continue;
-      return WriteError("cannot write", path, errno);
+      return FileError("cannot write", path, errno);
     }
     data += w;
     n -= static_cast<size_t>(w);
@@ -170,7 +163,7 @@ class Reader {
     if (files_.count(name)) return BadEntry(index_, raw, "a file of that name was extracted before");
     std::error_code ec;
     fs::create_directories(dest_ / name, ec);
-    if (ec) return WriteError("cannot create", dest_ / name, ec.value());
+    if (ec) return FileError("cannot create", dest_ / name, ec.value());
     ++stats_.directories;
     return Status::Ok();
   }
@@ -189,10 +182,10 @@ class Reader {
     const fs::path target = dest_ / name;
     std::error_code ec;
     fs::create_directories(target.parent_path(), ec);
-    if (ec) return WriteError("cannot create", target.parent_path(), ec.value());
+    if (ec) return FileError("cannot create", target.parent_path(), ec.value());
     if (fs::exists(fs::symlink_status(target, ec))) return BadEntry(index_, raw, "exists already (directory?)");
     OutFile out{::open(target.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644)};
-    if (out.fd < 0) return WriteError("cannot create", target, errno);
+    if (out.fd < 0) return FileError("cannot create", target, errno);
     std::uint64_t written = 0;
     for (;;) {
       const void* data = nullptr;
@@ -214,7 +207,7 @@ class Reader {
       VLMA_RETURN_IF_ERROR(WriteAll(out.fd, static_cast<const char*>(data), n, target));
       written += n;
     }
-    if (out.Close() != 0) return WriteError("cannot write", target, errno);
+    if (out.Close() != 0) return FileError("cannot write", target, errno);
     if (written != size) {
       return BadEntry(index_, raw, "truncated: " + std::to_string(written) + " of " + std::to_string(size) +
                                        " bytes present");
@@ -246,7 +239,7 @@ Result<TarExtractStats> ExtractTar(const fs::path& tar_file, const fs::path& des
   }
   std::error_code ec;
   fs::create_directories(dest, ec);
-  if (ec) return WriteError("cannot create", dest, ec.value());
+  if (ec) return FileError("cannot create", dest, ec.value());
   if (archive_read_open_filename(a.get(), tar_file.c_str(), 64 * 1024) != ARCHIVE_OK) {
     const char* why = archive_error_string(a.get());
     const std::string text = why ? why : "";
