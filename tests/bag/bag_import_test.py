@@ -15,6 +15,7 @@ import json
 import os
 import re
 import shutil
+import struct
 import subprocess
 import sys
 import tempfile
@@ -177,6 +178,23 @@ def expect_error(fx, name, bag, needles, *flags):
     print(f"{name}: {msg.splitlines()[0]}")
 
 
+def with_u32(bag, op, at, value):
+    """The ROS 1 bag with the u32 at byte `at` of the data of its first top-level record of
+    `op` set to `value`. Records: <u32 header_len><header fields><u32 data_len><data>."""
+    out = bytearray(bag)
+    pos = 13
+    while pos + 8 <= len(out):
+        header_len = struct.unpack_from("<I", out, pos)[0]
+        header = bytes(out[pos + 4: pos + 4 + header_len])
+        data_at = pos + 8 + header_len
+        data_len = struct.unpack_from("<I", out, data_at - 4)[0]
+        if b"op=" + bytes([op]) in header and data_len >= at + 4:
+            struct.pack_into("<I", out, data_at + at, value)
+            return bytes(out)
+        pos = data_at + data_len
+    raise AssertionError(f"no record of op {op} in the bag")
+
+
 def scenario_bad(fx):
     if not have_rosbag():
         print("skip: python3-rosbag is not installed")
@@ -196,6 +214,14 @@ def scenario_bad(fx):
     data = open(good, "rb").read()
     open(truncated, "wb").write(data[: len(data) * 2 // 3])
     expect_error(fx, "truncated_ros1", truncated, ["truncated.bag is truncated", "offset"])
+    # An index entry pointing past its chunk: rosbag_storage read out of bounds (SEGV, libFuzzer).
+    bad_index = os.path.join(fx.work, "bags", "bad_index.bag")
+    open(bad_index, "wb").write(with_u32(data, 0x04, 8, 0xFFFFFF00))  # index entry 0: u32 sec, nsec, offset
+    expect_error(fx, "index_past_chunk", bad_index, ["bad_index.bag is corrupt", "index entry 0", "past the chunk's end"])
+    # A connection whose header field claims more bytes than its data: ros::Header::parse read past it.
+    bad_connection = os.path.join(fx.work, "bags", "bad_connection.bag")
+    open(bad_connection, "wb").write(with_u32(data, 0x07, 0, 900000))
+    expect_error(fx, "connection_field_too_long", bad_connection, ["bad_connection.bag is corrupt", "connection with a bad header"])
     modules = npm_modules(fx.work)
     if modules is None:
         print("npm unavailable: MCAP bad bags skipped")
