@@ -132,6 +132,7 @@ def main():
         quiet = []
         for t in readers(reader, a.readers, a.quiet_seconds, point, quiet):
             t.join()
+        rss_quiet = peak_rss_mb(srv.proc.pid)  # VmHWM so far: setup (3 uploads, an alignment) + quiet
 
         loaded, uploads, aligns = [], [], []
         stop = time.time() + a.seconds
@@ -189,7 +190,8 @@ def main():
     print(f"\nuploads: {up_ok} of {len(uploads)} completed ({len(payload) / 1e6:.1f} MB each"
           + (f", {statistics.median(u[0] for u in uploads):.1f} s median" if uploads else "") + ")")
     print(f"alignments: {al_ok} of {len(aligns)} succeeded (the last may end after the window)")
-    print(f"server peak RSS (VmHWM): {rss:.0f} MB")
+    print(f"server peak RSS (VmHWM): {rss_quiet:.0f} MB after setup + quiet phase, {rss:.0f} MB at the end")
+    print(f"machine load average (1 min) at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     failures = qerr + lerr + [u for u in uploads if not u[1]] + [x for x in aligns if not x[1]]
     for f in failures[:10]:
         print("FAILED:", f[-1])
