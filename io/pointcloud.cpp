@@ -1,6 +1,9 @@
 #include "io/pointcloud.h"
 
+#include <lzf.h>
+
 #include <algorithm>
+#include <cerrno>
 #include <bit>
 #include <cctype>
 #include <charconv>
@@ -12,6 +15,7 @@
 #include <limits>
 #include <optional>
 #include <string_view>
+
 #include "io/text.h"
 
 namespace vlma {
@@ -203,61 +207,14 @@ class CloudBuilder {
 
 }  // namespace
 
-// ---------------------------------------------------------------- LZF
+// ---------------------------------------------------------------- LZF (liblzf)
 
 std::vector<unsigned char> LzfCompress(const unsigned char* data, size_t size) {
-  constexpr size_t kHashBits = 14;
-  constexpr size_t kMaxOffset = 1 << 13;        // 13-bit back-reference offsets
-  constexpr size_t kMaxMatch = 7 + 255 + 2;     // extended length byte
-  constexpr size_t kMaxLiteral = 32;
-  constexpr size_t kNone = std::numeric_limits<size_t>::max();
-  std::vector<size_t> table(size_t{1} << kHashBits, kNone);
-  std::vector<unsigned char> out;
-  out.reserve(size + size / 32 + 1);
-  std::vector<unsigned char> literal;
-
-  const auto flush_literal = [&] {
-    if (literal.empty()) return;
-    out.push_back(static_cast<unsigned char>(literal.size() - 1));
-    out.insert(out.end(), literal.begin(), literal.end());
-    literal.clear();
-  };
-  const auto hash = [&](size_t i) {
-    const std::uint32_t v = (std::uint32_t{data[i]} << 16) | (std::uint32_t{data[i + 1]} << 8) | data[i + 2];
-    return static_cast<size_t>((v * 2654435761u) >> (32 - kHashBits));
-  };
-
-  size_t i = 0;
-  while (i + 2 < size) {
-    const size_t h = hash(i);
-    const size_t ref = table[h];
-    table[h] = i;
-    if (ref != kNone && i - ref <= kMaxOffset && std::memcmp(data + ref, data + i, 3) == 0) {
-      const size_t max_len = std::min(kMaxMatch, size - i);
-      size_t len = 3;
-      while (len < max_len && data[ref + len] == data[i + len]) ++len;
-      flush_literal();
-      const size_t offset = i - ref - 1;
-      const size_t l = len - 2;
-      if (l < 7) {
-        out.push_back(static_cast<unsigned char>((l << 5) | (offset >> 8)));
-      } else {
-        out.push_back(static_cast<unsigned char>((7 << 5) | (offset >> 8)));
-        out.push_back(static_cast<unsigned char>(l - 7));
-      }
-      out.push_back(static_cast<unsigned char>(offset & 0xff));
-      for (size_t k = i + 1; k < i + len && k + 2 < size; ++k) table[hash(k)] = k;
-      i += len;
-    } else {
-      literal.push_back(data[i++]);
-      if (literal.size() == kMaxLiteral) flush_literal();
-    }
-  }
-  while (i < size) {
-    literal.push_back(data[i++]);
-    if (literal.size() == kMaxLiteral) flush_literal();
-  }
-  flush_literal();
+  if (size == 0) return {};
+  // liblzf's worst case is a little over the input (literal-run headers); 0 = did not fit.
+  std::vector<unsigned char> out(size + size / 16 + 64);
+  const unsigned n = lzf_compress(data, static_cast<unsigned>(size), out.data(), static_cast<unsigned>(out.size()));
+  out.resize(n);
   return out;
 }
 
@@ -269,35 +226,23 @@ Result<std::vector<unsigned char>> LzfDecompress(const unsigned char* data, size
     return DataLoss("LZF: " + std::to_string(size) + " compressed bytes cannot expand to " +
                     std::to_string(expected_size) + " bytes");
   }
-  std::vector<unsigned char> out;
-  out.reserve(expected_size);
-  size_t i = 0;
-  while (i < size) {
-    const unsigned ctrl = data[i++];
-    if (ctrl < 32) {  // literal run of ctrl + 1 bytes
-      const size_t run = ctrl + 1;
-      if (run > size - i) return DataLoss("LZF: literal run past the end of the input at byte " + std::to_string(i - 1));
-      if (run > expected_size - out.size()) return DataLoss("LZF: output longer than the expected " + std::to_string(expected_size) + " bytes");
-      out.insert(out.end(), data + i, data + i + run);
-      i += run;
-      continue;
-    }
-    size_t len = ctrl >> 5;
-    if (len == 7) {
-      if (i >= size) return DataLoss("LZF: truncated back-reference length at byte " + std::to_string(i - 1));
-      len += data[i++];
-    }
-    len += 2;
-    if (i >= size) return DataLoss("LZF: truncated back-reference offset at byte " + std::to_string(i - 1));
-    const size_t back = ((ctrl & 0x1fu) << 8) + data[i++] + 1;
-    if (back > out.size()) return DataLoss("LZF: back-reference before the start of the output at byte " + std::to_string(i - 2));
-    if (len > expected_size - out.size()) return DataLoss("LZF: output longer than the expected " + std::to_string(expected_size) + " bytes");
-    const size_t from = out.size() - back;
-    for (size_t k = 0; k < len; ++k) out.push_back(out[from + k]);  // may overlap itself
+  if (size > std::numeric_limits<unsigned>::max() || expected_size > std::numeric_limits<unsigned>::max()) {
+    return DataLoss("LZF: blocks over 4 GiB are not PCD binary_compressed");
   }
-  if (out.size() != expected_size) {
-    return DataLoss("LZF: decompressed to " + std::to_string(out.size()) + " bytes, expected " +
-                    std::to_string(expected_size));
+  if (expected_size == 0) {
+    if (size == 0) return std::vector<unsigned char>{};
+    return DataLoss("LZF: decompressed to more than the expected 0 bytes");
+  }
+  std::vector<unsigned char> out(expected_size);
+  errno = 0;
+  const unsigned n = lzf_decompress(data, static_cast<unsigned>(size), out.data(), static_cast<unsigned>(out.size()));
+  if (n == 0) {
+    if (errno == E2BIG) return DataLoss("LZF: output longer than the expected " + std::to_string(expected_size) + " bytes");
+    return DataLoss("LZF: corrupt compressed data (a literal run or back-reference past the end of the input, or "
+                    "a back-reference before the start of the output)");
+  }
+  if (n != expected_size) {
+    return DataLoss("LZF: decompressed to " + std::to_string(n) + " bytes, expected " + std::to_string(expected_size));
   }
   return out;
 }

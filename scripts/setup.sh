@@ -22,6 +22,7 @@ PACKAGES=(
   libsensor-msgs-dev libnav-msgs-dev libgeometry-msgs-dev libtf2-msgs-dev
   liblz4-dev libzstd-dev             # MCAP chunk compression
   libarchive-dev                     # the upload tar reader (server/tar_reader.cpp)
+  liblzf-dev                         # LZF of PCD binary_compressed (io/pointcloud.cpp)
   openssl                            # tests: CAs and certificates for TLS / mutual TLS
   # Bag tests: bags written by Debian's python3-rosbag; images decoded by PIL; MCAP by npm.
   python3-rosbag python3-sensor-msgs python3-nav-msgs python3-geometry-msgs python3-tf2-msgs

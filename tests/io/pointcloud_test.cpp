@@ -126,7 +126,7 @@ TEST(Lzf, RejectsCorruptInput) {
   const std::vector<unsigned char> before_start = {0x00, 'a', (1 << 5), 5};
   EXPECT_EQ(LzfDecompress(before_start.data(), before_start.size(), 4).status().code(), StatusCode::kDataLoss);
   const std::vector<unsigned char> short_literal = {0x05, 'a', 'b'};
-  EXPECT_NE(LzfDecompress(short_literal.data(), short_literal.size(), 6).status().message().find("literal"),
+  EXPECT_NE(LzfDecompress(short_literal.data(), short_literal.size(), 6).status().message().find("corrupt"),
             std::string::npos);
   const std::vector<unsigned char> ok = {0x02, 'a', 'b', 'c'};
   EXPECT_NE(LzfDecompress(ok.data(), ok.size(), 4).status().message().find("expected 4"), std::string::npos);

@@ -10,7 +10,7 @@ vlma_add_test(NAME transport_test
   LIBS vlma_transport PkgConfig::CPPHTTPLIB ZLIB::ZLIB)
 target_compile_definitions(transport_test PRIVATE VLMA_WEB_DIR="${PROJECT_SOURCE_DIR}/web")
 vlma_add_test(NAME service_test
-  SOURCES service_test.cpp
+  SOURCES service_test.cpp service_bad_inputs_test.cpp jobs_test.cpp tar_test.cpp
   LIBS vlma_service vlma_sim vlma_transport vlma_align vlma_io vlma_core PkgConfig::CPPHTTPLIB)
 vlma_add_test(NAME map_tiles_test
   SOURCES map_tiles_test.cpp

@@ -313,4 +313,65 @@ inline TwoSessions InsertTwoSessions(Archive& archive) {
   return t;
 }
 
+/// Every field of two alignment records equal (trajectories to 1e-12).
+inline void ExpectAlignmentEq(const AlignmentRecord& g, const AlignmentRecord& e) {
+  EXPECT_EQ(g.state, e.state);
+  EXPECT_EQ(g.message, e.message);
+  EXPECT_EQ(g.method, e.method);
+  EXPECT_EQ(g.job_id, e.job_id);
+  EXPECT_EQ(g.T_asset_session.knot_times, e.T_asset_session.knot_times);
+  EXPECT_EQ(g.T_asset_session.valid_begin, e.T_asset_session.valid_begin);
+  EXPECT_EQ(g.T_asset_session.valid_end, e.T_asset_session.valid_end);
+  ASSERT_EQ(g.T_asset_session.control_poses.size(), e.T_asset_session.control_poses.size());
+  for (size_t i = 0; i < e.T_asset_session.control_poses.size(); ++i) {
+    ExpectPoseNear(g.T_asset_session.control_poses[i], e.T_asset_session.control_poses[i], 1e-14);
+  }
+  EXPECT_TRUE(SE3Spline::FromParameters(g.T_asset_session).ok());
+  EXPECT_EQ(g.T_asset_session_samples.stamps, e.T_asset_session_samples.stamps);
+  ASSERT_EQ(g.support.size(), e.support.size());
+  for (size_t i = 0; i < e.support.size(); ++i) {
+    EXPECT_EQ(g.support[i].status, e.support[i].status) << i;
+    EXPECT_EQ(static_cast<float>(g.support[i].gap_s), static_cast<float>(e.support[i].gap_s)) << i;
+    EXPECT_EQ(std::isnan(g.support[i].sigma_m), std::isnan(e.support[i].sigma_m)) << i;
+    if (!std::isnan(e.support[i].sigma_m)) {
+      EXPECT_FLOAT_EQ(g.support[i].sigma_m, e.support[i].sigma_m) << i;
+    }
+  }
+  ASSERT_EQ(g.relative.size(), e.relative.size());
+  for (size_t i = 0; i < e.relative.size(); ++i) {
+    EXPECT_EQ(g.relative[i].reference_session_id, e.relative[i].reference_session_id);
+    EXPECT_EQ(g.relative[i].T_reference_session.stamps, e.relative[i].T_reference_session.stamps);
+  }
+  ASSERT_EQ(g.matches.size(), e.matches.size());
+  for (size_t i = 0; i < e.matches.size(); ++i) {
+    const MatchCandidate &x = g.matches[i].candidate, &y = e.matches[i].candidate;
+    EXPECT_EQ(g.matches[i].reference_session_id, e.matches[i].reference_session_id);
+    EXPECT_TRUE(x.target_time == y.target_time && x.reference_time == y.reference_time && x.bow_score == y.bow_score &&
+                x.lidar_retrieved == y.lidar_retrieved && x.verify_run == y.verify_run && x.verified == y.verified &&
+                x.matches == y.matches && x.inliers == y.inliers && x.inlier_ratio == y.inlier_ratio &&
+                x.lpr_run == y.lpr_run && x.sc_distance == y.sc_distance && x.sc_yaw_deg == y.sc_yaw_deg &&
+                x.lpr_pass == y.lpr_pass && x.registered == y.registered && x.gicp_iterations == y.gicp_iterations &&
+                x.fitness_mean == y.fitness_mean && x.fitness_inlier_ratio == y.fitness_inlier_ratio &&
+                x.fitness_pass == y.fitness_pass && x.best_for_target == y.best_for_target &&
+                x.filter_inlier == y.filter_inlier && x.verdict == y.verdict && x.reference == y.reference &&
+                x.reference_id == y.reference_id && x.depth_votes == y.depth_votes &&
+                x.depth_agreeing == y.depth_agreeing && x.depth_guess == y.depth_guess &&
+                x.guess_correction_m == y.guess_correction_m)
+        << "match " << i;
+    ExpectPoseNear(x.T_ref_target, y.T_ref_target, 1e-14);
+    ExpectPoseNear(x.T_frame_target, y.T_frame_target, 1e-14);
+  }
+  EXPECT_EQ(g.quality.num_relative_poses, e.quality.num_relative_poses);
+  EXPECT_EQ(g.quality.spline_rmse_m, e.quality.spline_rmse_m);
+  EXPECT_EQ(g.quality.spline_iterations, e.quality.spline_iterations);
+  EXPECT_EQ(g.quality.total_ms, e.quality.total_ms);
+  EXPECT_EQ(g.quality.figures, e.quality.figures);
+  ASSERT_EQ(g.keyframe_poses.size(), e.keyframe_poses.size());
+  for (size_t i = 0; i < e.keyframe_poses.size(); ++i) {
+    EXPECT_EQ(g.keyframe_poses[i].keyframe_index, e.keyframe_poses[i].keyframe_index);
+    ExpectPoseNear(g.keyframe_poses[i].T_asset_lidar, e.keyframe_poses[i].T_asset_lidar, 1e-13);
+  }
+  EXPECT_GT(g.created_at, 0);
+}
+
 }  // namespace vlma::storage_test
