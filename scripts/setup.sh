@@ -21,6 +21,7 @@ BUILD_PACKAGES=(
   libsensor-msgs-dev libnav-msgs-dev libgeometry-msgs-dev libtf2-msgs-dev
   liblz4-dev libzstd-dev             # MCAP chunk compression
   libarchive-dev                     # the upload tar reader (server/tar_reader.cpp)
+  liblzf-dev                         # LZF of PCD binary_compressed (io/pointcloud.cpp)
 )
 TEST_PACKAGES=(
   libgtest-dev libgmock-dev
