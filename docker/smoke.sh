@@ -24,7 +24,9 @@ BIN=${VLMA_BIN:-$ROOT/build/bin}
 IMAGE=vlma:smoke
 NAME=vlma-smoke
 PODMAN=(podman --runtime runc --cgroup-manager cgroupfs)
-# What this machine needed to run containers (no systemd user session, low limits).
+# What this machine needed to run containers: no systemd (cgroupfs, runc), and explicit
+# ulimits on every `podman run` (its default nofile is above the host's hard limit: runc
+# fails with "error setting rlimit type 7: operation not permitted").
 RUN_OPTS=(--network host --ulimit nofile=4096:4096 --ulimit nproc=4096:4096)
 
 say() { printf '[smoke %s] %s\n' "$(date -u +%T)" "$*"; }
@@ -66,12 +68,13 @@ SIZE_MB=$("${PODMAN[@]}" image inspect --format '{{.Size}}' "$IMAGE" | awk '{pri
 HEALTH=$("${PODMAN[@]}" image inspect --format '{{json .Config.Healthcheck}}' "$IMAGE" 2>/dev/null || echo null)
 say "image $IMAGE: $SIZE_MB MB; healthcheck: $HEALTH"
 [ "$HEALTH" != null ] && [ -n "$HEALTH" ] || fail "the image has no HEALTHCHECK (built without --format docker?)"
-"${PODMAN[@]}" run --rm --entrypoint sh "$IMAGE" -c \
+"${PODMAN[@]}" run --rm "${RUN_OPTS[@]}" --entrypoint sh "$IMAGE" -c \
   'if command -v c++ || command -v gcc || command -v cmake; then echo "build tools in the runtime image"; exit 1; fi;
    if dpkg-query -W -f "\${Package}\n" | grep -- "-dev$"; then echo "-dev packages in the runtime image"; exit 1; fi' \
   || fail "runtime stage has build-only content"
 for b in vlma-server vlma vlma-sim; do
-  "${PODMAN[@]}" run --rm --entrypoint cat "$IMAGE" "/usr/local/bin/$b" > "$WORK/$b.bin"
+  "${PODMAN[@]}" run --rm "${RUN_OPTS[@]}" --entrypoint cat "$IMAGE" "/usr/local/bin/$b" > "$WORK/$b.bin" \
+    || fail "podman run (cat $b)"
   if readelf -S "$WORK/$b.bin" | grep -q '\.symtab'; then fail "$b is not stripped"; fi
   say "$b: $(( $(stat -c %s "$WORK/$b.bin") / 1000 )) kB, stripped"
   rm -f "$WORK/$b.bin"
@@ -142,7 +145,9 @@ say "REST: 401 without a token, 200 with it"
 
 # ---- 5. simulate, upload, align from the host CLI --------------------------------------------
 export VLMA_SERVER="localhost:$GRPC_PORT" VLMA_TOKEN="$TOKEN" VLMA_TLS_CA="$WORK/certs/ca.pem"
-if { "$BIN/vlma" --help; "$BIN/vlma" upload --help; } 2>&1 | grep -q -- "--tls-ca"; then
+# (Help captured first: `grep -q` closing the pipe early would fail it under pipefail.)
+CLI_HELP=$({ "$BIN/vlma" --help; "$BIN/vlma" upload --help; } 2>&1 || true)
+if [[ "$CLI_HELP" == *"--tls-ca"* ]]; then
   CLI_OK=1
 else
   CLI_OK=0
@@ -157,7 +162,7 @@ if [ "$CLI_OK" = 1 ]; then
   "$BIN/vlma" upload "$WORK/sim/session_0" --asset bridge --json > "$WORK/out/s0.json" || fail "upload session_0"
   "$BIN/vlma" upload "$WORK/sim/session_1" --asset bridge --json > "$WORK/out/s1.json" || fail "upload session_1"
   say "uploaded 2 sessions in $(( ($(now_ms) - t0) / 1000 )) s"
-  S1=$(python3 -c 'import json, sys; print(json.load(open(sys.argv[1]))["id"])' "$WORK/out/s1.json")
+  S1=$(python3 -c 'import json, sys; print(json.load(open(sys.argv[1]))["sessionId"])' "$WORK/out/s1.json")
   t0=$(now_ms)
   "$BIN/vlma" align "$S1" || fail "align session $S1"
   say "aligned session $S1 in $(( ($(now_ms) - t0) / 1000 )) s"
