@@ -6,5 +6,5 @@ file(GLOB VLMA_STORAGE_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.c
 add_library(vlma_storage ${VLMA_STORAGE_SOURCES})
 target_include_directories(vlma_storage PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(vlma_storage
-  PUBLIC vlma_align vlma_io vlma_core
+  PUBLIC vlma_changes vlma_align vlma_io vlma_core
   PRIVATE SQLite::SQLite3 ZLIB::ZLIB)

@@ -50,6 +50,7 @@
 #include "io/pointcloud.h"
 #include "io/session.h"
 #include "io/trajectory.h"
+#include "storage/change_records.h"
 
 namespace vlma {
 
@@ -401,8 +402,10 @@ class Archive {
   ///    may use it as a reference);
   ///  * it is the asset's frame session while other sessions are kAligned (their poses are
   ///    expressed in its frame), whatever `cascade_references`;
-  ///  * other sessions' alignments hold relative trajectories or matches against it, unless
-  ///    `cascade_references`, which deletes those rows with it (their alignments stay).
+  ///  * other sessions' alignments hold relative trajectories or matches against it, or
+  ///    other sessions' change reports use it as their reference, unless
+  ///    `cascade_references`, which deletes those rows (and reports) with it (their
+  ///    alignments stay). Its own change reports always go with it.
   /// Deleting the frame session otherwise resets frame_session_id to 0 (the vocabulary
   /// stays). Ids are never reused.
   Status DeleteSession(std::int64_t session_id, bool cascade_references = false);
@@ -429,9 +432,31 @@ class Archive {
   /// One transaction: replaces the session's alignment, its keyframes' T_asset_lidar and
   /// its alignment state/message. kRoot is only accepted for the asset's frame session or
   /// when the asset has none (the session then becomes it); the frame session only accepts
-  /// kRoot. NOT_FOUND for a keyframe index the session does not have.
+  /// kRoot. NOT_FOUND for a keyframe index the session does not have. The change reports
+  /// with the session as target or reference are deleted (they compared the old placement).
   Status StoreAlignment(std::int64_t session_id, const AlignmentRecord& alignment);
   Result<AlignmentRecord> LoadAlignment(std::int64_t session_id);  ///< NOT_FOUND if none
+  // ---- change reports (storage/change_records.h; schema version 8; older archives opened at
+  //      an older testing_schema_version answer FAILED_PRECONDITION)
+  /// One transaction: replaces the (session, reference) report with this one, its changes
+  /// and change map. INVALID_ARGUMENT for a reference that is the session itself or of
+  /// another asset, non-finite figures, change ids out of order or core change_ids out of
+  /// range, thumbnails not one per change; NOT_FOUND for unknown sessions. Returns its id.
+  Result<std::int64_t> StoreChangeReport(std::int64_t session_id, const NewChangeReport& report);
+  /// The reports whose target is `session_id` (0: every session of `asset_id`), by id.
+  /// NOT_FOUND for an unknown asset or session.
+  Result<std::vector<ChangeReportRecord>> ListChangeReports(std::int64_t asset_id, std::int64_t session_id = 0);
+  /// The report of (session, reference); NOT_FOUND when there is none.
+  Result<ChangeReportRecord> FindChangeReport(std::int64_t session_id, std::int64_t reference_session_id);
+  /// Changes matching the filter, by id (INVALID_ARGUMENT for a bad region, negative
+  /// minimums or limit; NOT_FOUND for an unknown asset).
+  Result<std::vector<ChangeRecord>> ListChanges(const ChangeFilter& filter);
+  /// One change with its thumbnails; NOT_FOUND naming the id.
+  Result<ChangeRecord> GetChange(std::int64_t change_id);
+  /// The change map of a report (changes::CorePoint, storage/change_blobs.h precision);
+  /// NOT_FOUND for an unknown report, DATA_LOSS for a damaged blob.
+  Result<std::vector<changes::CorePoint>> LoadChangeMap(std::int64_t report_id);
+
   /// Keyframes of the asset whose stored T_asset_lidar lies within radius_m (metres) of
   /// p_asset, nearest first. INVALID_ARGUMENT for a non-finite point or radius <= 0.
   Result<std::vector<NearbyKeyframe>> KeyframesNear(std::int64_t asset_id, const Eigen::Vector3d& p_asset,

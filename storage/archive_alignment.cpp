@@ -337,6 +337,12 @@ Status Archive::StoreAlignment(std::int64_t session_id, const AlignmentRecord& a
   VLMA_RETURN_IF_ERROR(InsertRelative(*impl_, session_id, alignment));
   VLMA_RETURN_IF_ERROR(InsertMatches(*impl_, session_id, alignment));
   VLMA_RETURN_IF_ERROR(InsertFigures(*impl_, session_id, alignment.quality));
+  if (impl_->schema_version >= storage_internal::kChangesSchemaVersion) {
+    // Its change reports (as target or reference) compared the old placement: stale now.
+    VLMA_ASSIGN_OR_RETURN(Statement stale, db.Prepare("DELETE FROM change_reports WHERE session_id = ?1 OR "
+                                                      "reference_session_id = ?1"));
+    VLMA_RETURN_IF_ERROR(stale.Bind(1, session_id).Run());
+  }
   VLMA_RETURN_IF_ERROR(SetKeyframePoses(*impl_, session_id, alignment));
   VLMA_RETURN_IF_ERROR(SetSessionState(db, session_id, alignment));
   return tx.Commit();

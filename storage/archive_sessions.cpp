@@ -10,6 +10,7 @@
 #include "storage/archive_impl.h"
 #include "storage/blobs.h"
 #include "storage/scan_codec.h"
+#include "storage/schema.h"
 
 namespace vlma {
 
@@ -429,6 +430,17 @@ Status Archive::DeleteSession(std::int64_t session_id, bool cascade_references) 
       return FailedPrecondition(users + (users.find(" and ") == std::string::npos ? " was" : " were") +
                                 " aligned against " + what + "; delete with force to remove their relative "
                                 "trajectories and matches to it as well");
+    }
+    if (impl_->schema_version >= storage_internal::kChangesSchemaVersion) {
+      VLMA_ASSIGN_OR_RETURN(
+          const std::string compared,
+          NameRows(db, "SELECT DISTINCT s.id, s.name FROM sessions s WHERE s.id != ?2 AND s.id IN ("
+                       "SELECT session_id FROM change_reports WHERE reference_session_id = ?1) ORDER BY s.id",
+                   session_id, session_id, SessionItem));
+      if (!compared.empty()) {
+        return FailedPrecondition("the change reports of " + compared + " use " + what +
+                                  " as their reference; delete with force to remove those reports as well");
+      }
     }
   }
   VLMA_ASSIGN_OR_RETURN(Statement del, db.Prepare("DELETE FROM sessions WHERE id = ?"));

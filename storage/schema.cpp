@@ -290,6 +290,58 @@ constexpr const char* kV6PoseSupport = R"sql(
 ALTER TABLE alignments ADD COLUMN support BLOB;
 )sql";
 
+// Version 8 (7 is the alignment covariance's): change reports. One report per (target
+// session, reference session): the changes found in the target against the reference (asset
+// frame) and the compared core points (the change map, storage/change_blobs.h). Both
+// sessions are foreign keys with ON DELETE CASCADE: deleting the target takes its reports;
+// DeleteSession refuses to delete a reference of other sessions' reports unless forced (as
+// for alignments against it).
+constexpr const char* kV8ChangeReports = R"sql(
+CREATE TABLE change_reports (
+  id INTEGER PRIMARY KEY AUTOINCREMENT,
+  session_id INTEGER NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
+  reference_session_id INTEGER NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
+  created_at INTEGER NOT NULL,
+  job_id INTEGER NOT NULL DEFAULT 0,
+  method TEXT NOT NULL,
+  measured_cores INTEGER NOT NULL,
+  open_loss_cores INTEGER NOT NULL,
+  open_gain_cores INTEGER NOT NULL,
+  unseen_cores INTEGER NOT NULL,
+  median_lod_m REAL NOT NULL,
+  median_registration_sigma_m REAL NOT NULL,
+  total_ms REAL NOT NULL,
+  map_points INTEGER NOT NULL,
+  change_map BLOB NOT NULL,
+  UNIQUE (session_id, reference_session_id)
+);
+CREATE INDEX change_reports_reference ON change_reports(reference_session_id);
+CREATE TABLE changes (
+  id INTEGER PRIMARY KEY AUTOINCREMENT,
+  report_id INTEGER NOT NULL REFERENCES change_reports(id) ON DELETE CASCADE,
+  change_index INTEGER NOT NULL,
+  kind INTEGER NOT NULL,
+  cx REAL NOT NULL, cy REAL NOT NULL, cz REAL NOT NULL,
+  from_x REAL NOT NULL, from_y REAL NOT NULL, from_z REAL NOT NULL,
+  min_x REAL NOT NULL, min_y REAL NOT NULL, min_z REAL NOT NULL,
+  max_x REAL NOT NULL, max_y REAL NOT NULL, max_z REAL NOT NULL,
+  area_m2 REAL NOT NULL,
+  volume_m3 REAL NOT NULL,
+  magnitude_m REAL NOT NULL,
+  max_magnitude_m REAL NOT NULL,
+  mean_distance_m REAL NOT NULL,
+  lod_m REAL NOT NULL,
+  confidence REAL NOT NULL,
+  cores INTEGER NOT NULL,
+  open_cores INTEGER NOT NULL,
+  reference_time INTEGER NOT NULL,
+  target_time INTEGER NOT NULL,
+  before_thumbnail BLOB,
+  after_thumbnail BLOB,
+  UNIQUE (report_id, change_index)
+);
+)sql";
+
 /// v3 data step: the fingerprint of every vocabulary stored before the column existed.
 Status FillVocabularyFingerprints(Database& db) {
   VLMA_ASSIGN_OR_RETURN(Statement select,
@@ -311,7 +363,7 @@ Status FillVocabularyFingerprints(Database& db) {
   return Status::Ok();
 }
 
-constexpr std::array<Migration, 6> kMigrations = {{
+constexpr std::array<Migration, 7> kMigrations = {{
     {1, "core tables: assets, sessions, keyframes, scans, alignments", kV1CoreTables, nullptr, false},
     {2, "jobs and uploads", kV2JobsUploads, nullptr, false},
     {3, "vocabulary fingerprints; keyframe position and session order indexes", kV3FingerprintsIndexes,
@@ -322,6 +374,7 @@ constexpr std::array<Migration, 6> kMigrations = {{
      true},
     {6, "per-pose support of alignments (supported / extrapolated / unsupported)", kV6PoseSupport, nullptr,
      false},
+    {8, "change reports: changes between aligned sessions and their change maps", kV8ChangeReports, nullptr, false},
 }};
 
 }  // namespace

@@ -33,6 +33,8 @@ int LatestSchemaVersion();
 /// The first version with alignments.support (per-pose support); older files (and archives
 /// opened at an older testing_schema_version) neither store nor load it.
 constexpr int kPoseSupportSchemaVersion = 6;
+/// The first version with change reports (tables change_reports, changes).
+constexpr int kChangesSchemaVersion = 8;
 
 /// Refuses SQLite files that are not vlma archives (another application id, or tables
 /// without ours): FAILED_PRECONDITION. Read-only; run before changing anything (WAL).
