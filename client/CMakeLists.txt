@@ -20,7 +20,7 @@ target_link_libraries(vlma_client_util PUBLIC vlma_bag vlma_tar vlma_core CLI11:
   PRIVATE OpenSSL::Crypto ZLIB::ZLIB)
 
 find_package(jsoncpp CONFIG REQUIRED) # libjsoncpp-dev (changes.json)
-add_executable(vlma main.cpp access_commands.cpp changes.cpp change_outputs.cpp offline.cpp outputs.cpp remote.cpp remote_channel.cpp)
+add_executable(vlma main.cpp access_commands.cpp changes.cpp changes_remote.cpp change_outputs.cpp offline.cpp outputs.cpp remote.cpp remote_channel.cpp)
 target_include_directories(vlma PRIVATE ${PROJECT_SOURCE_DIR})
 target_include_directories(vlma SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(vlma PRIVATE vlma_client_util vlma_proto gRPC::grpc++ vlma_changes vlma_align vlma_io vlma_core

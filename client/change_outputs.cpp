@@ -10,6 +10,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "align/changes/change_map_ply.h"
 #include "align/changes/views.h"
 
 namespace vlma::cli {
@@ -56,11 +57,6 @@ Json::Value ChangeJson(const Change& c, const ChangeImages& img) {
   return j;
 }
 
-void PutFloat(std::string& out, float v) {
-  char b[4];
-  std::memcpy(b, &v, 4);
-  out.append(b, 4);
-}
 
 }  // namespace
 
@@ -107,32 +103,9 @@ Status WriteChangesJson(const std::filesystem::path& path, const ChangeReport& r
   return Status::Ok();
 }
 
-std::string ChangeMapPlyBytes(const std::vector<CorePoint>& cores) {
-  std::string out =
-      "ply\nformat binary_little_endian 1.0\ncomment vlma change map: M3C2 distance (target - reference along the "
-      "normal, m) and LoD95 at each compared core point\nelement vertex " +
-      std::to_string(cores.size()) +
-      "\nproperty float x\nproperty float y\nproperty float z\nproperty float nx\nproperty float ny\nproperty float nz\n"
-      "property float distance_m\nproperty float lod_m\nproperty int change_id\nproperty uchar significant\n"
-      "property uchar open\nend_header\n";
-  out.reserve(out.size() + cores.size() * 38);
-  for (const auto& c : cores) {
-    for (int k = 0; k < 3; ++k) PutFloat(out, c.position[k]);
-    for (int k = 0; k < 3; ++k) PutFloat(out, c.normal[k]);
-    PutFloat(out, c.distance);
-    PutFloat(out, c.lod);
-    char b[4];
-    std::memcpy(b, &c.change_id, 4);
-    out.append(b, 4);
-    out.push_back(static_cast<char>(c.significant ? 1 : 0));
-    out.push_back(static_cast<char>(c.open ? 1 : 0));
-  }
-  return out;
-}
-
 Status WriteChangeMapPly(const std::filesystem::path& path, const std::vector<CorePoint>& cores) {
   std::ofstream f(path, std::ios::binary);
-  const std::string bytes = ChangeMapPlyBytes(cores);
+  const std::string bytes = changes::ChangeMapPlyBytes(cores);
   f.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
   if (!f) return Internal("cannot write '" + path.string() + "'");
   return Status::Ok();

@@ -25,11 +25,9 @@ struct ChangeImages {
 Status WriteChangesJson(const std::filesystem::path& path, const changes::ChangeReport& report,
                         const std::string& reference, const std::string& target, const std::string& frame,
                         const std::vector<ChangeImages>& images);
-/// Binary little-endian PLY of the compared core points: x y z nx ny nz (float), distance_m,
+/// changes::ChangeMapPlyBytes (align/changes/change_map_ply.h) written to `path`: x y z nx ny nz (float), distance_m,
 /// lod_m (float; NaN for open cores), change_id (int; -1 none), significant, open (uchar).
 Status WriteChangeMapPly(const std::filesystem::path& path, const std::vector<changes::CorePoint>& cores);
-/// The same bytes (for the server's streamed export).
-std::string ChangeMapPlyBytes(const std::vector<changes::CorePoint>& cores);
 /// Top-down heat map: compared cores grey, significant ones blue (loss) to red (gain) by
 /// magnitude, open ones hatched darker, each change circled and numbered.
 Status WriteChangesFigure(const std::filesystem::path& path, const changes::ChangeReport& report,

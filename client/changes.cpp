@@ -83,10 +83,10 @@ class Bar {
 }  // namespace
 
 void AddChangesOfflineOptions(CLI::App& app, ChangesOfflineArgs& a) {
-  app.add_option("--reference", a.reference, "reference session folder")->required();
-  app.add_option("--target", a.target, "target session folder")->required();
-  app.add_option("--alignment", a.alignment, "output folder of `vlma align` (aligned_trajectory.tum)")->required();
-  app.add_option("--out", a.out, "output folder")->required();
+  app.add_option("--reference", a.reference, "offline: reference session folder");
+  app.add_option("--target", a.target, "offline: target session folder");
+  app.add_option("--alignment", a.alignment, "offline: output folder of `vlma align` (aligned_trajectory.tum)");
+  app.add_option("--out", a.out, "offline: output folder");
   app.add_option("--method", a.method, "m3c2 (default) or c2c (thresholded nearest-neighbour baseline)")
       ->check(CLI::IsMember({"m3c2", "c2c"}));
   app.add_option("--threshold", a.threshold_m, "c2c: significance threshold, m (default: the M3C2 median LoD95)");
@@ -106,6 +106,10 @@ void AddChangesOfflineOptions(CLI::App& app, ChangesOfflineArgs& a) {
 }
 
 int RunChangesOffline(const ChangesOfflineArgs& a) {
+  if (a.reference.empty() || a.target.empty() || a.alignment.empty() || a.out.empty()) {
+    return Bad("the offline form needs --reference, --target, --alignment and --out (or give SESSION for the "
+               "changes a server stored)");
+  }
   changes::ChangeOptions o = a.engine;
   o.method = a.method == "c2c" ? changes::ChangeMethod::kCloudToCloud : changes::ChangeMethod::kM3c2;
   if (auto st = o.Validate(); !st.ok()) return Bad(st.message());

@@ -11,6 +11,7 @@
 
 #include "client/bag_commands.h"
 #include "client/changes.h"
+#include "client/changes_remote.h"
 #include "client/offline.h"
 #include "client/remote.h"
 
@@ -31,6 +32,8 @@ $VLMA_TLS_CA; TLS on), --tls-cert/--tls-key (mutual TLS) and --tls-server-name:
   align SESSION_ID [--method M] [--reference ID,...] [--no-wait]
   assets | create-asset NAME | sessions --asset NAME | jobs [--session ID]
   history --asset NAME [--at X,Y,Z [--radius R] [--max-sessions N]]
+  changes SESSION_ID [--against ID]                  (changes stored after alignments)
+  timeline --asset NAME --at X,Y,Z [--radius R]      (surface distance per session, trend mm/year)
   export trajectory SESSION_ID [--frame asset|session|session:ID] --out FILE|-  (TUM)
   export map SESSION_ID [--frame asset|session|session:ID] --out FILE.ply [--voxel V]
   audit [--asset NAME] [--limit N]                                      (admin token)
@@ -61,6 +64,8 @@ struct CommandLine {
   HistoryArgs history;
   ExportArgs export_args;
   ChangesOfflineArgs changes_offline;
+  ChangesRemoteArgs changes_remote;
+  TimelineArgs timeline;
   AuditArgs audit;
   TokenArgs token;
 };
@@ -151,9 +156,29 @@ int main(int argc, char** argv) {
   commands.emplace_back(plot, [&] { return PlotCommand(cl.plot); });
   CLI::App* changes = app.add_subcommand(
       "changes", "changes between two aligned session folders (offline: --reference REF --target TGT --alignment OUT "
-                 "--out DIR): changes.json, change_map.ply, changes.png, before/after images");
+                 "--out DIR: changes.json, change_map.ply, changes.png, before/after images), or the changes a "
+                 "server stored for a session (remote: SESSION [--against ID])");
+  changes->add_option("SESSION", cl.changes_remote.session_text, "remote: the session whose stored changes to list");
+  changes->add_option("--against", cl.changes_remote.against, "remote: only the changes against this reference session");
   AddChangesOfflineOptions(*changes, cl.changes_offline);
-  commands.emplace_back(changes, [&] { return RunChangesOffline(cl.changes_offline); });
+  AddRemoteOptions(*changes, cl.remote);
+  commands.emplace_back(changes, [&]() -> int {
+    if (cl.changes_remote.session_text.empty()) {
+      if (RemoteOptionsGiven(*changes) || cl.changes_remote.against != 0) {
+        return Usage("changes", "--against, --server, --json, --timeout, --token-file and --tls-* are for the remote "
+                                "form (vlma changes SESSION)");
+      }
+      return RunChangesOffline(cl.changes_offline);
+    }
+    if (!cl.changes_offline.reference.empty() || !cl.changes_offline.target.empty() ||
+        !cl.changes_offline.alignment.empty() || !cl.changes_offline.out.empty()) {
+      return Usage("changes", "--reference/--target/--alignment/--out are the offline form; with SESSION the "
+                              "changes come from the server");
+    }
+    if (Status st = CheckChangesRemoteArgs(cl.changes_remote); !st.ok()) return Usage("changes", st.message());
+    if (Status st = FinishRemoteOptions(cl.remote); !st.ok()) return Usage("changes", st.message());
+    return RunChangesRemote(cl.remote, cl.changes_remote);
+  });
 
   CLI::App* inspect = app.add_subcommand("inspect", "topics, types, counts, rates, time span and tf frames of a bag, and "
                                                    "the vlma import command for it");
@@ -187,6 +212,10 @@ int main(int argc, char** argv) {
   CLI::App* jobs = remote("jobs", "list alignment jobs");
   DefineJobsArgs(*jobs, cl.jobs);
   commands.emplace_back(jobs, Remote(cl, "jobs", cl.jobs, CheckJobsArgs, RunJobs));
+  CLI::App* timeline = remote("timeline", "how the surface at a point of an asset moved from session to session, "
+                                          "with its trend (mm/year)");
+  DefineTimelineArgs(*timeline, cl.timeline);
+  commands.emplace_back(timeline, Remote(cl, "timeline", cl.timeline, CheckTimelineArgs, RunTimeline));
   CLI::App* history = remote("history", "an asset's sessions over time; with --at: the sessions that saw a point");
   DefineHistoryArgs(*history, cl.history);
   commands.emplace_back(history, Remote(cl, "history", cl.history, CheckHistoryArgs, RunHistory));
@@ -224,7 +253,8 @@ int main(int argc, char** argv) {
   }
   for (auto& [sub, run] : commands) {
     if (!sub->parsed()) continue;
-    const bool offline = sub == evaluate || sub == plot || sub == changes || sub == inspect || sub == import_bag;
+    const bool offline = sub == evaluate || sub == plot || (sub == changes && cl.changes_remote.session_text.empty()) ||
+                         sub == inspect || sub == import_bag;
     if (offline && RemoteOptionsGiven(app)) {
       return Usage(sub->get_name(), "--server/--json/--timeout/--token-file/--tls-* before '" + sub->get_name() +
                                         "' are for remote commands; the offline command takes its own options "

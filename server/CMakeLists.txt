@@ -65,6 +65,7 @@ target_link_libraries(vlma_tar PUBLIC vlma_core PRIVATE LibArchive::LibArchive)
 
 add_library(vlma_service
   auth.cpp
+  change_flow.cpp
   convert.cpp
   files.cpp
   jobs.cpp
@@ -72,12 +73,13 @@ add_library(vlma_service
   queries.cpp
   service.cpp
   service_access.cpp
+  service_changes.cpp
   service_web.cpp
   uploads.cpp)
 target_include_directories(vlma_service PUBLIC ${PROJECT_SOURCE_DIR})
 set_source_files_properties(service_web.cpp PROPERTIES COMPILE_DEFINITIONS VLMA_VERSION="${PROJECT_VERSION}")
 target_link_libraries(vlma_service
-  PUBLIC vlma_transport vlma_ingest vlma_storage vlma_tar vlma_align vlma_io vlma_core vlma_proto
+  PUBLIC vlma_transport vlma_ingest vlma_storage vlma_changes vlma_tar vlma_align vlma_io vlma_core vlma_proto
   PRIVATE OpenSSL::Crypto ZLIB::ZLIB)
 
 add_executable(vlma-server main.cpp)

@@ -32,7 +32,8 @@ std::vector<RpcPolicy> MakePolicies() {
       M("DeleteSession"), M("AlignSession"), M("GetJob"),          M("ListJobs"),        M("CancelJob"),
       M("WatchJob"),     M("GetAlignment"), M("ExportTrajectory"), M("ExportMap"),       M("GetAssetHistory"),
       M("FindObservations"), M("GetAssetMap"), M("GetMapTile"),   M("GetThumbnail"),    M("GetServerInfo"),
-      M("CreateToken"), M("ListTokens"),    M("RevokeToken"),     M("ListAuditEvents")};
+      M("CreateToken"), M("ListTokens"),    M("RevokeToken"),     M("ListAuditEvents"), M("ListChanges"),
+      M("GetChange"),   M("ExportChangeMap"), M("GetTimeline")};
   size_t i = 0;
   const auto p = [&](R role, T target, const char* field, bool mutating) {
     return RpcPolicy{names[i++].c_str(), role, target, field, mutating};
@@ -67,6 +68,10 @@ std::vector<RpcPolicy> MakePolicies() {
       p(R::kAdmin, T::kGlobalAdmin, "", false),             // ListTokens
       p(R::kAdmin, T::kGlobalAdmin, "", true),              // RevokeToken
       p(R::kAdmin, T::kGlobalAdmin, "", false),             // ListAuditEvents
+      p(R::kReader, T::kAssetName, "asset", false),         // ListChanges (+ session ids in handler)
+      p(R::kReader, T::kChangeId, "change_id", false),      // GetChange
+      p(R::kReader, T::kSessionId, "session_id", false),    // ExportChangeMap (+ reference in handler)
+      p(R::kReader, T::kAssetName, "asset", false),         // GetTimeline
   };
 }
 
@@ -330,10 +335,13 @@ Status Authorizer::CheckTarget(const RpcPolicy& policy, const Principal& p, cons
     }
     case AuthTarget::kSessionId:
     case AuthTarget::kJobId:
-    case AuthTarget::kUploadId: {
+    case AuthTarget::kUploadId:
+    case AuthTarget::kChangeId: {
       const std::int64_t id = IntField(request, policy.field);
-      const char* kind =
-          policy.target == AuthTarget::kSessionId ? "session" : policy.target == AuthTarget::kJobId ? "job" : "upload";
+      const char* kind = policy.target == AuthTarget::kSessionId ? "session"
+                         : policy.target == AuthTarget::kJobId   ? "job"
+                         : policy.target == AuthTarget::kChangeId ? "change"
+                                                                  : "upload";
       call->target = std::string(kind) + " " + std::to_string(id);
       if (id <= 0) return Status::Ok();  // the handler answers INVALID_ARGUMENT (or lists every session)
       Result<std::string> asset = NotFound("");
@@ -342,6 +350,9 @@ Status Authorizer::CheckTarget(const RpcPolicy& policy, const Principal& p, cons
       } else if (policy.target == AuthTarget::kJobId) {
         Result<JobRecord> job = archive_->GetJob(id);
         asset = job.ok() ? AssetOfSession(job->session_id) : Result<std::string>(job.status());
+      } else if (policy.target == AuthTarget::kChangeId) {
+        Result<ChangeRecord> change = archive_->GetChange(id);
+        asset = change.ok() ? AssetOfSession(change->session_id) : Result<std::string>(change.status());
       } else {
         Result<UploadRecord> upload = archive_->GetUpload(std::to_string(id));
         asset = upload.ok() ? Result<std::string>(upload->asset_name) : Result<std::string>(upload.status());

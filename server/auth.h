@@ -62,6 +62,7 @@ enum class AuthTarget {
   kSessionId,    ///< int64 field: a session id (0: none, e.g. ListJobs of every session)
   kJobId,        ///< int64 field: a job id
   kUploadId,     ///< int64 field: an upload id
+  kChangeId,     ///< int64 field: a change id (its report's target session decides)
   kInHandler,    ///< the handler checks (UploadSession: its first stream message)
   kGlobalAdmin,  ///< tokens and audit: the admin role with every asset in scope
 };

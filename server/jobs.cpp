@@ -54,6 +54,7 @@ Status JobOptions::Validate() const {
   if (workers < 1 || workers > 64) return InvalidArgument("JobOptions.workers must be in [1, 64]");
   if (queue_capacity < 1) return InvalidArgument("JobOptions.queue_capacity must be >= 1");
   if (progress_interval.count() < 0) return InvalidArgument("JobOptions.progress_interval must be >= 0");
+  if (detect_changes) VLMA_RETURN_IF_ERROR(changes.Validate().WithContext("JobOptions.changes"));
   return pipeline.Validate().WithContext("JobOptions.pipeline");
 }
 
@@ -220,6 +221,15 @@ Result<JobRecord> JobRunner::Submit(const v1::AlignSessionRequest& request) {
         return FailedPrecondition("options.reference_session_ids: " + rname + " is " +
                                   AlignmentStateName(r.alignment_state) + ", not root or aligned");
       }
+    }
+  }
+  if (const std::int64_t ref = params.options().changes_reference_session_id(); ref != 0) {
+    const std::string rname = "options.changes_reference_session_id: session " + std::to_string(ref);
+    if (ref < 0 || ref == sid) return InvalidArgument(rname + " cannot be the session itself or negative");
+    VLMA_ASSIGN_OR_RETURN(const SessionRecord r, archive_->GetSession(ref));
+    if (r.asset_id != asset.id) return InvalidArgument(rname + " belongs to another asset");
+    if (r.alignment_state != AlignmentState::kRoot && r.alignment_state != AlignmentState::kAligned) {
+      return FailedPrecondition(rname + " is " + AlignmentStateName(r.alignment_state) + ", not root or aligned");
     }
   }
   const std::string json = AlignParamsToJson(params);
@@ -398,7 +408,21 @@ void JobRunner::Run(std::int64_t job_id) {
     finish(JobState::kFailed, stored.WithContext("storing the alignment").ToString());
     return;
   }
-  finish(JobState::kSucceeded, Summary(*result));
+  std::string summary = Summary(*result);
+  if (options_.detect_changes && result->record.state == AlignmentState::kAligned) {
+    progress("changes", 0.0);
+    const changes::ChangeProgress change_progress = [&](const std::string& stage, double f) {
+      progress("changes", f);
+      (void)stage;
+    };
+    Result<ArchiveChangeResult> changed =
+        DetectChangesInArchive(*archive_, job.session_id, params->options().changes_reference_session_id(),
+                               options_.changes, job_id, change_progress, cancel.get());
+    // The alignment is stored: whatever happens to change detection, the job succeeded.
+    summary += changed.ok() ? "; changes: " + changed->message
+                            : "; change detection failed (no change report stored): " + changed.status().ToString();
+  }
+  finish(JobState::kSucceeded, summary);
 }
 
 }  // namespace vlma::server

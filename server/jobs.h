@@ -7,7 +7,8 @@
 /// following the archive's state machine. Worker: StartJob -> AlignInArchive (progress
 /// written with UpdateJobProgress and published, at most once per progress_interval plus
 /// every stage change) -> StoreAlignment (quality.figures gain "job_id" and "spline.*")
-/// -> FinishJob(succeeded | failed | cancelled). A failed job marks the session FAILED
+/// -> [change detection, when JobOptions::detect_changes] -> FinishJob(succeeded | failed |
+/// cancelled). A failed job marks the session FAILED
 /// unless it holds an earlier good alignment (kAligned), which is kept.
 /// Cancel: a queued job is cancelled at once; a running one gets its cancel flag set and
 /// ends CANCELLED at the engine's next check.
@@ -31,6 +32,7 @@
 
 #include "align/pipeline.h"
 #include "core/status.h"
+#include "server/change_flow.h"
 #include "storage/archive.h"
 #include "vlma/v1/vlma.pb.h"
 
@@ -43,6 +45,11 @@ struct JobOptions {
   /// stage change), ms.
   std::chrono::milliseconds progress_interval{250};
   PipelineOptions pipeline;        ///< server defaults; AlignOptions override some fields
+  /// After a successful alignment (kAligned), compute and store the session's changes
+  /// (server/change_flow.h; stage "changes"). Their failure does not fail the job: it
+  /// succeeds and its message says why no report was stored.
+  bool detect_changes = false;
+  ArchiveChangeOptions changes;
   Status Validate() const;
 };
 

@@ -314,6 +314,13 @@ int main(int argc, char** argv) {
   app.add_option("--max-streams", o.max_streams, "long-lived WatchJob / ExportMap streams at once (more: 429)")
       ->check(CLI::Range(1, 100000))->capture_default_str();
   bool insecure = false;
+  app.add_flag("--changes", o.detect_changes,
+               "after each successful alignment, compute the session's changes against the latest earlier "
+               "overlapping session (or AlignOptions.changes_reference_session_id) and store them");
+  app.add_option("--changes-max-seconds", o.changes.max_seconds, "change detection of one session stops after this")
+      ->check(CLI::PositiveNumber)->capture_default_str();
+  app.add_option("--changes-threads", o.changes.engine.num_threads, "threads of one change detection")
+      ->check(CLI::Range(1, 64))->capture_default_str();
   app.add_flag("--insecure-no-auth", insecure,
                "serve without tokens (every caller is an admin); refused unless both listeners are loopback");
   bool reflection = false;

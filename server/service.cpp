@@ -44,18 +44,18 @@ Status CheckFrameVisible(Authorizer& auth, grpc::ServerContext* ctx, const Princ
 /// The request UploadSession authorizes with (its real one is the stream's first message).
 const v1::UploadSessionRequest kNoRequest;
 
+}  // namespace
+
 Status RequireId(std::int64_t id, const std::string& field) {
   if (id <= 0) return InvalidArgument(field + " is required (> 0), got " + std::to_string(id));
   return Status::Ok();
 }
 
-/// Page size: <= 0 -> default; clamped to the maximum.
 size_t PageSize(int requested, const ServerOptions& o) {
   if (requested <= 0) return static_cast<size_t>(o.default_page_size);
   return static_cast<size_t>(std::min(requested, o.max_page_size));
 }
 
-/// Tokens: "<tag><decimal>" (offset or id cursor) or "<tag><name>".
 Result<std::string> TokenBody(const std::string& token, char tag) {
   if (token.empty()) return std::string();
   if (token.size() < 2 || token[0] != tag) return InvalidArgument("page_token '" + token + "' is invalid");
@@ -71,7 +71,6 @@ Result<std::int64_t> TokenNumber(const std::string& token, char tag) {
   return static_cast<std::int64_t>(v);
 }
 
-}  // namespace
 
 // ---------------------------------------------------------------- set-up
 
@@ -96,6 +95,7 @@ Status ServerOptions::Validate() const {
   if (progress_interval.count() < 0) return InvalidArgument("ServerOptions.progress_interval must be >= 0");
   if (watch_poll.count() <= 0) return InvalidArgument("ServerOptions.watch_poll must be > 0");
   if (max_streams < 1) return InvalidArgument("ServerOptions.max_streams must be >= 1");
+  if (detect_changes) VLMA_RETURN_IF_ERROR(changes.Validate().WithContext("ServerOptions.changes"));
   VLMA_RETURN_IF_ERROR(pipeline.Validate().WithContext("ServerOptions.pipeline"));
   IngestOptions ingest_with_pipeline = ingest;
   ingest_with_pipeline.pipeline = pipeline;
@@ -146,6 +146,8 @@ Result<std::unique_ptr<AlignmentServiceImpl>> AlignmentServiceImpl::Create(const
   j.queue_capacity = options.job_queue_capacity;
   j.progress_interval = options.progress_interval;
   j.pipeline = options.pipeline;
+  j.detect_changes = options.detect_changes;
+  j.changes = options.changes;
   VLMA_ASSIGN_OR_RETURN(s->jobs_, JobRunner::Start(s->archive_.get(), std::move(j)));
   s->gauges_->service = s.get();
   return s;
@@ -400,6 +402,7 @@ grpc::Status AlignmentServiceImpl::AlignSession(grpc::ServerContext* ctx, const 
   for (const std::int64_t ref : r->options().reference_session_ids()) {
     VLMA_GRPC_RETURN_IF_ERROR(authorizer_->CheckSession(ctx, principal, ref));
   }
+  VLMA_GRPC_RETURN_IF_ERROR(authorizer_->CheckSession(ctx, principal, r->options().changes_reference_session_id()));
   VLMA_GRPC_ASSIGN_OR_RETURN(const JobRecord job, jobs_->Submit(*r));
   *out = ToProto(job);
   return grpc::Status::OK;

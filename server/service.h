@@ -30,6 +30,7 @@
 #include "align/pipeline.h"
 #include "core/status.h"
 #include "server/auth.h"
+#include "server/change_flow.h"
 #include "server/jobs.h"
 #include "server/map_tiles.h"
 #include "server/metrics.h"
@@ -73,6 +74,11 @@ struct ServerOptions {
   /// one more is RESOURCE_EXHAUSTED (HTTP 429), so watchers cannot take every thread.
   int max_streams = 64;
   AuthOptions auth;  ///< tokens required (default) or --insecure-no-auth
+  /// Change detection after each successful alignment (vlma-server --changes; off by default:
+  /// it costs about as much as the alignment, BENCHMARKS.md "Changes") and its options.
+  bool detect_changes = false;
+  ArchiveChangeOptions changes;
+  changes::TimelineOptions timeline;  ///< GetTimeline (radius_m comes from each request)
 
   Status Validate() const;  ///< INVALID_ARGUMENT naming the field
 };
@@ -128,6 +134,12 @@ class AlignmentServiceImpl final : public v1::AlignmentService::Service {
   grpc::Status RevokeToken(grpc::ServerContext*, const v1::RevokeTokenRequest*, v1::Token*) override;
   grpc::Status ListAuditEvents(grpc::ServerContext*, const v1::ListAuditEventsRequest*,
                                v1::ListAuditEventsResponse*) override;
+  // Changes and timelines (service_changes.cpp).
+  grpc::Status ListChanges(grpc::ServerContext*, const v1::ListChangesRequest*, v1::ListChangesResponse*) override;
+  grpc::Status GetChange(grpc::ServerContext*, const v1::GetChangeRequest*, v1::Change*) override;
+  grpc::Status ExportChangeMap(grpc::ServerContext*, const v1::ExportChangeMapRequest*,
+                               grpc::ServerWriter<v1::ChangeMapChunk>*) override;
+  grpc::Status GetTimeline(grpc::ServerContext*, const v1::GetTimelineRequest*, v1::Timeline*) override;
 
   struct Gauges;  ///< shared with the metrics callbacks (service.cpp)
 

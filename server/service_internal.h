@@ -4,6 +4,7 @@
 
 #include <grpcpp/support/status.h>
 
+#include <cstdint>
 #include <string>
 
 #include "core/status.h"
@@ -18,6 +19,16 @@ inline constexpr const char* kAlignmentServicePrefix = "/vlma.v1.AlignmentServic
 
 /// A token role in the API's terms (service_access.cpp).
 v1::TokenRole ToProtoRole(TokenRole role);
+
+struct ServerOptions;
+/// INVALID_ARGUMENT "<field> is required (> 0)" unless id > 0 (service.cpp).
+Status RequireId(std::int64_t id, const std::string& field);
+/// Page size of a list RPC: <= 0 -> the default; clamped to the maximum.
+size_t PageSize(int requested, const ServerOptions& o);
+/// Page tokens: "<tag><decimal>" (offset or id cursor) or "<tag><name>"; INVALID_ARGUMENT
+/// for a token of another tag or a malformed number. Empty -> "" / 0.
+Result<std::string> TokenBody(const std::string& token, char tag);
+Result<std::int64_t> TokenNumber(const std::string& token, char tag);
 
 }  // namespace vlma::server
 

@@ -50,7 +50,8 @@ const std::map<std::string, TokenRole>& Spec() {
       {"ExportMap", R::kReader},      {"GetAssetHistory", R::kReader},  {"FindObservations", R::kReader},
       {"CreateToken", R::kAdmin},     {"ListTokens", R::kAdmin},        {"RevokeToken", R::kAdmin},
       {"ListAuditEvents", R::kAdmin},  {"GetAssetMap", R::kReader},      {"GetMapTile", R::kReader},
-      {"GetThumbnail", R::kReader},    {"GetServerInfo", R::kReader},
+      {"GetThumbnail", R::kReader},    {"GetServerInfo", R::kReader},    {"ListChanges", R::kReader},
+      {"GetChange", R::kReader},       {"ExportChangeMap", R::kReader},  {"GetTimeline", R::kReader},
   };
   return spec;
 }
@@ -108,12 +109,14 @@ TEST(AccessPolicy, TokenSecretsHashesAndLifetimes) {
 struct AccessWorld {
   fs::path dir;
   std::int64_t a_root = 0, a_second = 0, b_root = 0, a_job = 0, a_upload = 0;
+  std::int64_t a_change = 0;  ///< a change of a_root against a_second (stored directly)
   std::map<std::string, std::string> tokens;  ///< case name -> secret
 };
 
 void WriteWorld(const fs::path& dir, const AccessWorld& w) {
   std::ofstream out(dir / "world.txt");
-  out << w.a_root << " " << w.a_second << " " << w.b_root << " " << w.a_job << " " << w.a_upload << "\n";
+  out << w.a_root << " " << w.a_second << " " << w.b_root << " " << w.a_job << " " << w.a_upload << " " << w.a_change
+      << "\n";
   for (const auto& [k, v] : w.tokens) out << k << " " << v << "\n";
 }
 
@@ -121,7 +124,7 @@ AccessWorld ReadWorld(const fs::path& dir) {
   AccessWorld w;
   w.dir = dir;
   std::ifstream in(dir / "world.txt");
-  in >> w.a_root >> w.a_second >> w.b_root >> w.a_job >> w.a_upload;
+  in >> w.a_root >> w.a_second >> w.b_root >> w.a_job >> w.a_upload >> w.a_change;
   std::string k, v;
   while (in >> k >> v) w.tokens[k] = v;
   return w;
@@ -214,6 +217,25 @@ void BuildWorld(const fs::path& dir) {
   w.a_upload = up.upload_id();
   ASSERT_TRUE(w.a_root > 0 && w.a_second > 0 && w.b_root > 0);
   server.reset();
+  {  // A change report of a_root against a_second, so GetChange / ExportChangeMap have objects.
+    auto archive = Archive::Open(dir / "archive.db");
+    ASSERT_TRUE(archive.ok()) << archive.status().ToString();
+    NewChangeReport report;
+    report.reference_session_id = w.a_second;
+    changes::Change c;
+    c.center = c.from_center = Eigen::Vector3d(1, 2, 1);
+    c.box = Eigen::AlignedBox3d(Eigen::Vector3d(0.8, 1.8, 0.8), Eigen::Vector3d(1.2, 2.2, 1.2));
+    report.report.changes = {c};
+    changes::CorePoint k;
+    k.change_id = 0;
+    report.report.cores = {k};
+    ASSERT_TRUE((*archive)->StoreChangeReport(w.a_root, report).ok());
+    ChangeFilter f;
+    f.asset_id = (*archive)->FindAsset(kA)->id;
+    auto listed = (*archive)->ListChanges(f);
+    ASSERT_TRUE(listed.ok() && listed->size() == 1u);
+    w.a_change = listed->front().id;
+  }
   WriteWorld(dir, w);
 }
 
@@ -231,7 +253,7 @@ AccessWorld World(const std::string& name) {
 /// What a generated request points at.
 struct Targets {
   std::string asset;
-  std::int64_t session = 0, job = 0, upload = 0;
+  std::int64_t session = 0, job = 0, upload = 0, change = 0;
 };
 
 /// Fills the fields named like the policy targets (asset / name, session_id, job_id,
@@ -256,6 +278,7 @@ void Fill(pb::Message* m, const Targets& t) {
     if (f->cpp_type() == pb::FieldDescriptor::CPPTYPE_INT64) {
       if (n == "session_id") r->SetInt64(m, f, t.session);
       if (n == "job_id") r->SetInt64(m, f, t.job);
+      if (n == "change_id") r->SetInt64(m, f, t.change);
       if (n == "upload_id" || n == "resume_upload_id") r->SetInt64(m, f, t.upload);
     }
   }
@@ -393,8 +416,8 @@ TEST(AccessMatrix, EveryRpcTimesEveryCallerOverGrpcAndRest) {
   const auto channel = grpc::CreateChannel(server->transport().grpc_target(), grpc::InsecureChannelCredentials());
   const std::vector<RouteInfo> routes = server->transport().gateway().routes();
   const int port = server->http_port();
-  const Targets in_a{kA, w.a_root, w.a_job, w.a_upload};
-  const Targets missing{kMissingAsset, kMissingId, kMissingId, kMissingId};
+  const Targets in_a{kA, w.a_root, w.a_job, w.a_upload, w.a_change};
+  const Targets missing{kMissingAsset, kMissingId, kMissingId, kMissingId, kMissingId};
   const std::vector<Case> cases = {
       {"none", false},           {"wrong", false},           {"revoked", false},
       {"expired", false},        {"reader", true, TokenRole::kReader},
@@ -447,7 +470,7 @@ TEST(AccessMatrix, EveryRpcTimesEveryCallerOverGrpcAndRest) {
       if (std::string(c.name) == "other-asset" && want == grpc::StatusCode::NOT_FOUND) {
         // The message names the object as asked for, like the unknown one.
         std::string normalised = Replace(got.error_message(), kA, kMissingAsset);
-        for (const std::int64_t id : {in_a.session, in_a.job, in_a.upload}) {
+        for (const std::int64_t id : {in_a.session, in_a.job, in_a.upload, in_a.change}) {
           normalised = Replace(normalised, Spaced(id), Spaced(kMissingId));
         }
         EXPECT_EQ(normalised, want_message);
