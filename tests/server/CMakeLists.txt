@@ -23,3 +23,6 @@ vlma_add_test(NAME bad_input_test
   SOURCES bad_input_test.cpp
   LIBS vlma_service vlma_client_util vlma_sim vlma_transport vlma_io vlma_core PkgConfig::CPPHTTPLIB)
 target_compile_definitions(bad_input_test PRIVATE VLMA_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+vlma_add_test(NAME changes_api_test
+  SOURCES changes_api_test.cpp
+  LIBS vlma_service vlma_sim vlma_transport vlma_align vlma_io vlma_core PkgConfig::CPPHTTPLIB)
