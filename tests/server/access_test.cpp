@@ -109,7 +109,7 @@ TEST(AccessPolicy, TokenSecretsHashesAndLifetimes) {
 struct AccessWorld {
   fs::path dir;
   std::int64_t a_root = 0, a_second = 0, b_root = 0, a_job = 0, a_upload = 0;
-  std::int64_t a_change = 0;  ///< a change of a_root against a_second (stored directly)
+  std::int64_t a_change = 0;  ///< a change of a_second against a_root (stored directly)
   std::map<std::string, std::string> tokens;  ///< case name -> secret
 };
 
@@ -217,11 +217,12 @@ void BuildWorld(const fs::path& dir) {
   w.a_upload = up.upload_id();
   ASSERT_TRUE(w.a_root > 0 && w.a_second > 0 && w.b_root > 0);
   server.reset();
-  {  // A change report of a_root against a_second, so GetChange / ExportChangeMap have objects.
+  {  // A change report of a_second against a_root, so GetChange has an object (deleting
+     // a_second, as the audit test does, takes it along).
     auto archive = Archive::Open(dir / "archive.db");
     ASSERT_TRUE(archive.ok()) << archive.status().ToString();
     NewChangeReport report;
-    report.reference_session_id = w.a_second;
+    report.reference_session_id = w.a_root;
     changes::Change c;
     c.center = c.from_center = Eigen::Vector3d(1, 2, 1);
     c.box = Eigen::AlignedBox3d(Eigen::Vector3d(0.8, 1.8, 0.8), Eigen::Vector3d(1.2, 2.2, 1.2));
@@ -229,7 +230,7 @@ void BuildWorld(const fs::path& dir) {
     changes::CorePoint k;
     k.change_id = 0;
     report.report.cores = {k};
-    ASSERT_TRUE((*archive)->StoreChangeReport(w.a_root, report).ok());
+    ASSERT_TRUE((*archive)->StoreChangeReport(w.a_second, report).ok());
     ChangeFilter f;
     f.asset_id = (*archive)->FindAsset(kA)->id;
     auto listed = (*archive)->ListChanges(f);

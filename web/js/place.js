@@ -123,7 +123,7 @@ function placeQuery(asset, p) {
 
 /// A section filled by `rpc` when the server has it ("not available" otherwise): the RPC's
 /// REST route is called with the place and `draw(reply)` renders the answer.
-async function renderOptional(section, { title, rpc, missing, asset, p, signal, draw }) {
+async function renderOptional(section, { title, rpc, missing, asset, p, signal, draw, params = placeQuery(asset, p) }) {
   section.append(h('h3', null, title));
   if (!(await hasRpc(rpc))) {
     section.append(h('p', { class: 'muted', dataset: { available: 'false' } }, missing));
@@ -131,7 +131,7 @@ async function renderOptional(section, { title, rpc, missing, asset, p, signal, 
   }
   try {
     const route = await routeOf(rpc);
-    const reply = await get(fillPath(route.path, { asset }) + query(withoutPathFields(route.path, placeQuery(asset, p))), { signal });
+    const reply = await get(fillPath(route.path, { asset }) + query(withoutPathFields(route.path, params)), { signal });
     const out = draw(reply);
     out.dataset.available = 'true';
     section.append(out);
@@ -143,6 +143,12 @@ async function renderOptional(section, { title, rpc, missing, asset, p, signal, 
 function renderChanges(section, asset, p, signal) {
   return renderOptional(section, {
     title: 'Changes near the place', rpc: 'ListChanges', missing: 'Change detection is not available on this server.', asset, p, signal,
+    // ListChanges selects by a box (asset frame): the cube of half-size `radius` around the place.
+    params: {
+      asset,
+      'region.min.x': p.x - p.radius, 'region.min.y': p.y - p.radius, 'region.min.z': p.z - p.radius,
+      'region.max.x': p.x + p.radius, 'region.max.y': p.y + p.radius, 'region.max.z': p.z + p.radius,
+    },
     draw: (reply) => {
       const changes = reply.changes || [];
       if (!changes.length) return h('p', { class: 'muted' }, 'No significant change found here.');
@@ -164,6 +170,8 @@ function withoutPathFields(template, fields) {
 function renderTimeline(section, asset, p, signal) {
   return renderOptional(section, {
     title: 'Timeline of the place', rpc: 'GetTimeline', missing: 'Per-place timelines are not available on this server.', asset, p, signal,
+    // The surface within 0.3 m of the place (the search radius is for cameras, metres to tens of metres).
+    params: { asset, x: p.x, y: p.y, z: p.z, radiusM: Math.min(p.radius, 0.3) },
     draw: timelineChart,
   });
 }
@@ -172,7 +180,8 @@ function renderTimeline(section, asset, p, signal) {
 export function timelineChart(reply) {
   const points = (reply.points || reply.entries || []).map((e) => ({
     t: Date.parse(e.captureTime), d: Number(e.distanceM || 0) * 1000, lod: Number(e.lodM || 0) * 1000,
-  })).filter((e) => isFinite(e.t));
+    observed: e.observed !== false,
+  })).filter((e) => e.observed && isFinite(e.t));
   if (points.length < 2) return h('p', { class: 'muted' }, 'Fewer than two sessions saw this place: no trend yet.');
   const W = 320, H = 160, m = { l: 44, r: 10, t: 10, b: 26 };
   const t0 = Math.min(...points.map((q) => q.t)), t1 = Math.max(...points.map((q) => q.t));
