@@ -65,18 +65,20 @@ target_link_libraries(vlma_tar PUBLIC vlma_core PRIVATE LibArchive::LibArchive)
 
 add_library(vlma_service
   auth.cpp
+  change_flow.cpp
   convert.cpp
   jobs.cpp
   map_tiles.cpp
   queries.cpp
   service.cpp
   service_access.cpp
+  service_changes.cpp
   service_web.cpp
   uploads.cpp)
 target_include_directories(vlma_service PUBLIC ${PROJECT_SOURCE_DIR})
 set_source_files_properties(service_web.cpp PROPERTIES COMPILE_DEFINITIONS VLMA_VERSION="${PROJECT_VERSION}")
 target_link_libraries(vlma_service
-  PUBLIC vlma_transport vlma_ingest vlma_storage vlma_tar vlma_align vlma_io vlma_core vlma_proto
+  PUBLIC vlma_transport vlma_ingest vlma_storage vlma_changes vlma_tar vlma_align vlma_io vlma_core vlma_proto
   PRIVATE OpenSSL::Crypto ZLIB::ZLIB)
 
 add_executable(vlma-server main.cpp)
