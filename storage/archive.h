@@ -436,7 +436,7 @@ class Archive {
   /// with the session as target or reference are deleted (they compared the old placement).
   Status StoreAlignment(std::int64_t session_id, const AlignmentRecord& alignment);
   Result<AlignmentRecord> LoadAlignment(std::int64_t session_id);  ///< NOT_FOUND if none
-  // ---- change reports (storage/change_records.h; schema version 8; older archives opened at
+  // ---- change reports (storage/change_records.h; schema version 7; older archives opened at
   //      an older testing_schema_version answer FAILED_PRECONDITION)
   /// One transaction: replaces the (session, reference) report with this one, its changes
   /// and change map. INVALID_ARGUMENT for a reference that is the session itself or of

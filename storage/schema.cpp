@@ -296,7 +296,7 @@ ALTER TABLE alignments ADD COLUMN support BLOB;
 // sessions are foreign keys with ON DELETE CASCADE: deleting the target takes its reports;
 // DeleteSession refuses to delete a reference of other sessions' reports unless forced (as
 // for alignments against it).
-constexpr const char* kV8ChangeReports = R"sql(
+constexpr const char* kV7ChangeReports = R"sql(
 CREATE TABLE change_reports (
   id INTEGER PRIMARY KEY AUTOINCREMENT,
   session_id INTEGER NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
@@ -374,7 +374,7 @@ constexpr std::array<Migration, 7> kMigrations = {{
      true},
     {6, "per-pose support of alignments (supported / extrapolated / unsupported)", kV6PoseSupport, nullptr,
      false},
-    {8, "change reports: changes between aligned sessions and their change maps", kV8ChangeReports, nullptr, false},
+    {7, "change reports: changes between aligned sessions and their change maps", kV7ChangeReports, nullptr, false},
 }};
 
 }  // namespace
