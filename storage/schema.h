@@ -34,7 +34,7 @@ int LatestSchemaVersion();
 /// opened at an older testing_schema_version) neither store nor load it.
 constexpr int kPoseSupportSchemaVersion = 6;
 /// The first version with change reports (tables change_reports, changes).
-constexpr int kChangesSchemaVersion = 8;
+constexpr int kChangesSchemaVersion = 7;
 
 /// Refuses SQLite files that are not vlma archives (another application id, or tables
 /// without ours): FAILED_PRECONDITION. Read-only; run before changing anything (WAL).
