@@ -30,6 +30,15 @@ class SpatialGrid {
   /// (a superset of the points inside the box; the caller tests exact shapes).
   template <class F>
   void ForEachInBox(const Eigen::Vector3f& lo, const Eigen::Vector3f& hi, F&& f) const {
+    ForEachCellInBox(lo, hi, [&](std::span<const std::uint32_t> cell) {
+      for (std::uint32_t i : cell) f(i);
+    });
+  }
+
+  /// Calls f(indices) with the point indices (increasing) of every non-empty cell
+  /// overlapping the box [lo, hi]; a caller that wants an index range binary-searches them.
+  template <class F>
+  void ForEachCellInBox(const Eigen::Vector3f& lo, const Eigen::Vector3f& hi, F&& f) const {
     if (order_.empty()) return;
     const Eigen::Vector3i a = CellOf(lo), b = CellOf(hi);
     for (int x = a.x(); x <= b.x(); ++x) {
@@ -39,7 +48,7 @@ class SpatialGrid {
           if (slot < 0) continue;
           const std::uint32_t begin = cell_begin_[static_cast<size_t>(slot)];
           const std::uint32_t end = cell_begin_[static_cast<size_t>(slot) + 1];
-          for (std::uint32_t k = begin; k < end; ++k) f(order_[k]);
+          f(std::span<const std::uint32_t>(order_.data() + begin, end - begin));
         }
       }
     }
