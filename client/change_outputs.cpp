@@ -93,6 +93,7 @@ Status WriteChangesJson(const std::filesystem::path& path, const ChangeReport& r
     Json::Value e;
     e["name"] = st.name;
     e["time_ms"] = Round(st.time_ms, 10);
+    e["cpu_ms"] = Round(st.cpu_ms, 10);
     stages.append(e);
   }
   root["stages"] = stages;

@@ -159,8 +159,8 @@ int RunChangesOffline(const ChangesOfflineArgs& a) {
     st = WriteChangesFigure(out / "changes.png", *r, caption);
   }
   if (!st.ok()) return Bad(st.ToString());
-  std::printf("%-12s %10s\n", "stage", "time_ms");
-  for (const auto& s : r->stages) std::printf("%-12s %10.1f\n", s.name.c_str(), s.time_ms);
+  std::printf("%-12s %10s %10s\n", "stage", "time_ms", "cpu_ms");
+  for (const auto& s : r->stages) std::printf("%-12s %10.1f %10.1f\n", s.name.c_str(), s.time_ms, s.cpu_ms);
   std::printf("%s: %zu changes; cores: %zu measured, %zu open losses, %zu open gains, %zu unseen; median LoD95 %.4f m "
               "(registration sigma %.4f m); total %.1f s\n",
               changes::ChangeMethodName(r->method), r->changes.size(), r->measured_cores, r->open_loss_cores,

@@ -5,6 +5,7 @@
 
 #include "align/changes/clusters.h"
 #include "align/changes/detect_internal.h"
+#include "align/changes/grid.h"
 
 namespace vlma::changes::detail {
 namespace {
@@ -56,7 +57,6 @@ void Describe(const std::vector<CorePoint>& cores, const std::vector<size_t>& me
   for (double m : magnitudes) volume += m * spacing * spacing;
   c->volume_m3 = volume;
   const size_t measured = magnitudes.size();
-  c->magnitude_m = Percentile(magnitudes, 0.9);
   c->median_magnitude_m = Percentile(magnitudes, 0.5);
   c->max_magnitude_m = magnitudes.empty() ? 0.0 : *std::max_element(magnitudes.begin(), magnitudes.end());
   c->mean_distance_m = measured ? dsum / static_cast<double>(measured) : 0.0;
@@ -111,6 +111,62 @@ std::vector<int> MovedPairs(const std::vector<Change>& described, const std::vec
   return merged_into;
 }
 
+/// Unchanged measured cores around a change are the surface it sits on (the floor under a
+/// removed crate, the wall around a spall): their mean normal and median offset along it.
+/// False when there are fewer than kMinBase of them within base_radius of its cores.
+bool BaseSurface(const std::vector<CorePoint>& cores, const SpatialGrid& grid, const std::vector<size_t>& members,
+                 float base_radius, Eigen::Vector3d* normal, double* offset) {
+  constexpr int kMinBase = 5;
+  std::vector<char> seen(cores.size(), 0);
+  std::vector<size_t> base;
+  const Eigen::Vector3f r = Eigen::Vector3f::Constant(base_radius);
+  for (size_t m : members) {
+    const Eigen::Vector3f& p = cores[m].position;
+    grid.ForEachInBox(p - r, p + r, [&](std::uint32_t i) {
+      const CorePoint& k = cores[i];
+      if (seen[i] || k.significant || k.open || k.change_id >= 0 || (k.position - p).squaredNorm() > base_radius * base_radius) return;
+      seen[i] = 1;
+      base.push_back(i);
+    });
+  }
+  if (static_cast<int>(base.size()) < kMinBase) return false;
+  Eigen::Vector3d n = Eigen::Vector3d::Zero();
+  for (size_t i : base) n += cores[i].normal.cast<double>();
+  if (n.norm() < 0.5 * static_cast<double>(base.size())) return false;  // no dominant surface (a corner, an edge)
+  n.normalize();
+  std::vector<double> along;
+  for (size_t i : base) along.push_back(cores[i].position.cast<double>().dot(n));
+  *normal = n;
+  *offset = Percentile(along, 0.5);
+  return true;
+}
+
+/// The change's depth or height (Change::magnitude_m): the 95th percentile over its cores of
+/// how far the changed surface lies from the surface the change sits on, along that surface's
+/// normal (for a measured core the farther of the reference point and the target surface it
+/// measured; an open core's point itself). Without a base surface: the 95th percentile of
+/// |distance| of its measured cores (0 if every core is open).
+double Magnitude(const std::vector<CorePoint>& cores, const SpatialGrid& grid, const std::vector<size_t>& members,
+                 float base_radius) {
+  Eigen::Vector3d n;
+  double offset = 0;
+  std::vector<double> v;
+  if (BaseSurface(cores, grid, members, base_radius, &n, &offset)) {
+    for (size_t i : members) {
+      const CorePoint& k = cores[i];
+      const Eigen::Vector3d p = k.position.cast<double>();
+      double h = std::abs(p.dot(n) - offset);
+      if (!k.open) h = std::max(h, std::abs((p + static_cast<double>(k.distance) * k.normal.cast<double>()).dot(n) - offset));
+      v.push_back(h);
+    }
+  } else {
+    for (size_t i : members) {
+      if (!cores[i].open) v.push_back(std::abs(static_cast<double>(cores[i].distance)));
+    }
+  }
+  return Percentile(v, 0.95);
+}
+
 }  // namespace
 
 double Median(std::vector<double> v) {
@@ -130,7 +186,7 @@ void AssembleChanges(const Context& ctx, const std::vector<CoreResult>& results,
     for (auto& cl : ClustersOfSign(out->cores, gain, o)) {
       Change c;
       Describe(out->cores, cl.cores, o.core_spacing_m, results, &c);
-      if (c.open_cores < c.cores && c.median_magnitude_m < o.min_change_m) {
+      if (c.area_m2 < o.min_cluster_area_m2 || (c.open_cores < c.cores && c.median_magnitude_m < o.min_change_m)) {
         ++out->dropped_small_changes;
         continue;
       }
@@ -141,6 +197,11 @@ void AssembleChanges(const Context& ctx, const std::vector<CoreResult>& results,
     }
   }
   const std::vector<int> merged_into = MovedPairs(described, clusters, o);
+  std::vector<Eigen::Vector3f> positions;
+  positions.reserve(out->cores.size());
+  for (const auto& k : out->cores) positions.push_back(k.position);
+  const auto base_radius = static_cast<float>(o.base_radius_m);
+  const SpatialGrid grid(positions, base_radius);
   for (size_t i = 0; i < described.size(); ++i) {
     if (merged_into[i] >= 0) continue;
     Change c = described[i];
@@ -155,6 +216,7 @@ void AssembleChanges(const Context& ctx, const std::vector<CoreResult>& results,
       c.cores += described[l].cores;
       c.open_cores += described[l].open_cores;
     }
+    c.magnitude_m = Magnitude(out->cores, grid, members, base_radius);
     for (size_t k : members) out->cores[k].change_id = static_cast<std::int32_t>(out->changes.size());
     // Before/after views: the reference scan nearest the change, the paired target scan nearest.
     const std::uint32_t foot = ctx.Foot(c.center.cast<float>());

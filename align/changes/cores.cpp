@@ -100,8 +100,15 @@ bool NormalAt(const Cloud& cloud, const Eigen::Vector3f& p, const ScanRuns& runs
   const float nr2 = m.normal_radius * m.normal_radius;
   pts->erase(std::remove_if(pts->begin(), pts->end(), [&](const Eigen::Vector3f& q) { return (q - p).squaredNorm() > nr2; }),
              pts->end());
+  if (m.max_normal_points > 0 && static_cast<int>(pts->size()) > m.max_normal_points) {
+    const size_t stride = (pts->size() + static_cast<size_t>(m.max_normal_points) - 1) / static_cast<size_t>(m.max_normal_points);
+    size_t k = 0;
+    for (size_t i = 0; i < pts->size(); i += stride) (*pts)[k++] = (*pts)[i];
+    pts->resize(k);
+  }
   return static_cast<int>(pts->size()) >= m.min_normal_points &&
-         FitNormal(*pts, n, m.min_normal_spread * m.normal_radius, m.max_normal_thickness);
+         FitSurfaceNormal(*pts, p, m.normal_radius, m.surface_band, m.min_normal_points, m.min_normal_spread * m.normal_radius,
+                          m.max_normal_thickness, n);
 }
 
 bool CylinderAt(const Cloud& cloud, const Eigen::Vector3f& p, const ScanRuns& runs, const M3c2Params& m,

@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <ctime>
 
 #include "align/changes/detect_internal.h"
 
@@ -17,6 +18,19 @@ using Clock = std::chrono::steady_clock;
 double MsSince(Clock::time_point t0) {
   return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
 }
+
+double ProcessCpuMs() {
+  timespec ts{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+  return 1e3 * static_cast<double>(ts.tv_sec) + 1e-6 * static_cast<double>(ts.tv_nsec);
+}
+
+/// Wall and process CPU time since construction, as a ChangeStage.
+struct Stopwatch {
+  Clock::time_point wall = Clock::now();
+  double cpu = ProcessCpuMs();
+  ChangeStage Stage(const char* name) const { return {name, MsSince(wall), ProcessCpuMs() - cpu}; }
+};
 
 Eigen::Matrix3d Skew(const Eigen::Vector3d& v) {
   Eigen::Matrix3d S;
@@ -47,11 +61,11 @@ bool RunM3c2(const Context& ctx, const ChangeProgress& progress, std::vector<Cor
   const auto report = [&](const char* stage, double f) {
     if (progress) progress(stage, f);
   };
-  auto t0 = Clock::now();
+  Stopwatch t0;
   const std::vector<Candidate> cand = CoreCandidates(ctx, ref, ref.stamps, /*owned=*/true);
   out->candidate_cores = cand.size();
-  out->stages.push_back({"core_points", MsSince(t0)});
-  t0 = Clock::now();
+  out->stages.push_back(t0.Stage("core_points"));
+  t0 = Stopwatch{};
   std::vector<CoreResult> ref_results(cand.size());
   if (!ForEachCore(
           o, cand.size(),
@@ -59,10 +73,10 @@ bool RunM3c2(const Context& ctx, const ChangeProgress& progress, std::vector<Cor
           [&](double f) { report("m3c2", 0.4 + 0.4 * f); })) {
     return false;
   }
-  out->stages.push_back({"m3c2", MsSince(t0)});
+  out->stages.push_back(t0.Stage("m3c2"));
 
   // Open gains from target points of paired scans, at the time of the reference scan each stands for.
-  t0 = Clock::now();
+  t0 = Stopwatch{};
   std::vector<TimeNs> time_of(tgt.stamps.size(), kUnusedScan);
   for (size_t s = 0; s < time_of.size(); ++s) {
     if (ctx.pair[s] >= 0) time_of[s] = ref.stamps[static_cast<size_t>(ctx.pair[s])];
@@ -78,7 +92,7 @@ bool RunM3c2(const Context& ctx, const ChangeProgress& progress, std::vector<Cor
           [&](double f) { report("gains", 0.8 + 0.1 * f); })) {
     return false;
   }
-  out->stages.push_back({"open_gains", MsSince(t0)});
+  out->stages.push_back(t0.Stage("open_gains"));
   std::vector<double> lods, sigmas;
   for (auto& r : ref_results) {
     switch (r.outcome) {
@@ -108,7 +122,7 @@ bool RunM3c2(const Context& ctx, const ChangeProgress& progress, std::vector<Cor
 /// Plain cloud-to-cloud: nearest neighbour in the whole other cloud, both ways.
 void RunCloudToCloud(const Context& ctx, std::vector<CoreResult>* results, ChangeReport* out) {
   const ChangeOptions& o = *ctx.o;
-  const auto t0 = Clock::now();
+  const Stopwatch t0;
   const auto thr = static_cast<float>(o.c2c_threshold_m);
   const auto side = [&](const Cloud& from, const Cloud& to, bool gain) {
     const std::vector<Candidate> cand = CoreCandidates(ctx, from, std::vector<TimeNs>(from.stamps.size(), 0), /*owned=*/false);
@@ -135,7 +149,7 @@ void RunCloudToCloud(const Context& ctx, std::vector<CoreResult>* results, Chang
   out->candidate_cores = results->size();
   out->measured_cores = results->size();
   out->median_lod_m = o.c2c_threshold_m;
-  out->stages.push_back({"c2c", MsSince(t0)});
+  out->stages.push_back(t0.Stage("c2c"));
 }
 
 }  // namespace
@@ -159,6 +173,9 @@ Status ChangeOptions::Validate() const {
   if (!positive(m3c2.layer_gap)) return InvalidArgument("ChangeOptions.m3c2.layer_gap must be > 0");
   if (m3c2.min_points < 2) return InvalidArgument("ChangeOptions.m3c2.min_points must be >= 2");
   if (m3c2.min_normal_points < 3) return InvalidArgument("ChangeOptions.m3c2.min_normal_points must be >= 3");
+  if (m3c2.max_normal_points != 0 && m3c2.max_normal_points < m3c2.min_normal_points) {
+    return InvalidArgument("ChangeOptions.m3c2.max_normal_points must be 0 (no thinning) or >= min_normal_points");
+  }
   if (!(core_spacing_m >= 0.01 && core_spacing_m <= 5)) return InvalidArgument("ChangeOptions.core_spacing_m must be in [0.01, 5] m");
   if (!(min_range_m >= 0 && max_range_m > min_range_m && std::isfinite(max_range_m))) {
     return InvalidArgument("ChangeOptions: need 0 <= min_range_m < max_range_m (finite)");
@@ -170,6 +187,8 @@ Status ChangeOptions::Validate() const {
   if (min_free_rays < 1) return InvalidArgument("ChangeOptions.min_free_rays must be >= 1");
   if (!positive(cluster_link_m)) return InvalidArgument("ChangeOptions.cluster_link_m must be > 0");
   if (min_cluster_cores < 1) return InvalidArgument("ChangeOptions.min_cluster_cores must be >= 1");
+  if (!(min_cluster_area_m2 >= 0 && std::isfinite(min_cluster_area_m2))) return InvalidArgument("ChangeOptions.min_cluster_area_m2 must be >= 0");
+  if (!positive(base_radius_m)) return InvalidArgument("ChangeOptions.base_radius_m must be > 0");
   if (!(std::isfinite(moved_max_distance_m) && moved_max_distance_m >= 0)) return InvalidArgument("ChangeOptions.moved_max_distance_m must be >= 0");
   if (!(moved_shape_tolerance >= 0 && moved_shape_tolerance < 1)) return InvalidArgument("ChangeOptions.moved_shape_tolerance must be in [0, 1)");
   if (!(min_change_m >= 0 && std::isfinite(min_change_m))) return InvalidArgument("ChangeOptions.min_change_m must be >= 0");
@@ -199,24 +218,24 @@ Result<ChangeReport> DetectChanges(const ChangeSessionInput& reference, const Ch
   ChangeReport out;
   out.method = o.method;
 
-  auto t0 = Clock::now();
+  Stopwatch t0;
   report("load", 0.0);
   VLMA_ASSIGN_OR_RETURN(Cloud ref, LoadCloud(reference, o, "reference"));
   report("load", 0.2);
   VLMA_ASSIGN_OR_RETURN(Cloud tgt, LoadCloud(target, o, "target"));
-  out.stages.push_back({"load", MsSince(t0)});
+  out.stages.push_back(t0.Stage("load"));
   out.reference_points = ref.points.size();
   out.target_points = tgt.points.size();
   out.reference_scans = ref.stamps.size();
   out.target_scans = tgt.stamps.size();
   report("index", 0.35);
 
-  t0 = Clock::now();
+  t0 = Stopwatch{};
   const float cell = std::max(0.2f, 2.0f * o.m3c2.cylinder_radius);
   ref.grid = SpatialGrid(ref.points, cell);
   tgt.grid = SpatialGrid(tgt.points, cell);
   const Context ctx = BuildContext(o, ref, tgt, target.matched_times, &out);
-  out.stages.push_back({"index", MsSince(t0)});
+  out.stages.push_back(t0.Stage("index"));
   if (Stopped(o)) return cancelled();
   report("cores", 0.4);
 
@@ -229,9 +248,9 @@ Result<ChangeReport> DetectChanges(const ChangeSessionInput& reference, const Ch
   if (Stopped(o)) return cancelled();
   report("cluster", 0.9);
 
-  t0 = Clock::now();
+  t0 = Stopwatch{};
   AssembleChanges(ctx, results, &out);
-  out.stages.push_back({"cluster", MsSince(t0)});
+  out.stages.push_back(t0.Stage("cluster"));
   out.total_ms = MsSince(t_start);
   report("done", 1.0);
   return out;

@@ -26,7 +26,8 @@
 ///  4. Open gains: target points with no reference surface near them that the reference's
 ///     rays passed through (an object added where there was air).
 ///  5. Changes: significant cores of one sign, connected within cluster_link_m, with at least
-///     min_cluster_cores cores; a loss and a gain of similar shape within
+///     min_cluster_cores cores and min_cluster_area_m2 of surface; a loss and a gain of similar
+///     shape within
 ///     moved_max_distance_m become one "moved" change.
 /// Method kCloudToCloud is the plain baseline: for every core point of either cloud the
 /// nearest-neighbour distance to the other whole cloud (no normals, passes or visibility),
@@ -90,7 +91,14 @@ struct ChangeOptions {
   double gain_disc_radius_m = 0.03;
   int min_free_rays = 3;              ///< rays through a point needed to call it empty
   double cluster_link_m = 0.2;        ///< significant cores within this are one change, metres
-  int min_cluster_cores = 4;          ///< smaller clusters are dropped
+  int min_cluster_cores = 4;          ///< clusters of fewer cores are dropped (too few to describe)
+  /// Clusters whose changed surface (cores x core_spacing^2) is smaller are dropped, m^2: a
+  /// gate in area, not in cores, so it does not move with core_spacing_m. Default: a disc
+  /// 15 cm across.
+  double min_cluster_area_m2 = 0.0175;
+  /// Unchanged measured cores within this of a change's cores are the surface it sits on, the
+  /// zero of its magnitude (Change::magnitude_m), metres.
+  double base_radius_m = 0.4;
   /// Clusters whose median |distance| over their measured cores is below this are dropped,
   /// metres: the LoD holds the standard errors of the means, not the systematic error of
   /// two samplings of one edge or curved surface (about 1-2 cm for a 10 cm cylinder).
@@ -130,8 +138,14 @@ struct Change {
   Eigen::AlignedBox3d box;    ///< its cores and the opposite surfaces they measured
   double area_m2 = 0.0;       ///< changed surface: cores x core_spacing^2
   double volume_m3 = 0.0;     ///< sum of |distance| x core_spacing^2 over measured cores
-  /// Depth (loss) or height (gain) of the change: 90th percentile of |distance| over its
-  /// measured cores, metres; 0 when every core is open.
+  /// Depth (loss) or height (gain) of the change, metres: how far the lost or gained surface
+  /// lies from the surface the change sits on (the unchanged cores within base_radius_m: the
+  /// floor under a removed crate, the wall around a spall), along that surface's normal — the
+  /// 95th percentile over its cores of the distance to that base plane of the farther of the
+  /// core and the opposite surface it measured (an open core: the core itself). So a removed
+  /// 0.7 m crate is 0.7 m high though its cores are open, and a spall is as deep as its
+  /// deepest part, not as its mean. Without such a base surface (an isolated change): the
+  /// 95th percentile of |distance| of its measured cores; 0 if every core is open.
   double magnitude_m = 0.0;
   double max_magnitude_m = 0.0;  ///< largest |distance| of a measured core, metres
   double median_magnitude_m = 0.0;  ///< median |distance| of its measured cores, metres
@@ -148,7 +162,8 @@ struct Change {
 
 struct ChangeStage {
   std::string name;
-  double time_ms = 0.0;
+  double time_ms = 0.0;  ///< wall clock
+  double cpu_ms = 0.0;   ///< CPU time of the whole process over the stage (all threads)
 };
 
 struct ChangeReport {
@@ -162,7 +177,7 @@ struct ChangeReport {
   size_t measured_cores = 0, open_loss_cores = 0, open_gain_cores = 0;
   size_t unseen_cores = 0;       ///< the target has no surface and no ray evidence
   size_t obstructed_cores = 0, sparse_cores = 0;
-  size_t dropped_small_changes = 0;  ///< clusters under min_change_m
+  size_t dropped_small_changes = 0;  ///< clusters under min_change_m or min_cluster_area_m2
   double median_lod_m = 0.0;     ///< over measured cores
   double median_registration_sigma_m = 0.0;
   std::vector<ChangeStage> stages;

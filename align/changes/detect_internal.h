@@ -90,8 +90,9 @@ void Gather(const Cloud& cloud, const Eigen::Vector3f& lo, const Eigen::Vector3f
 /// Whether `cloud` has a point of `runs` within `radius` of p.
 bool AnyWithin(const Cloud& cloud, const Eigen::Vector3f& p, float radius, const ScanRuns& runs,
                std::vector<Eigen::Vector3f>* scratch);
-/// Normal at scale D of `cloud`'s points (of `runs`) within normal_radius of p; false when
-/// there are too few or they are no surface patch. `pts` is scratch.
+/// Normal at scale D of the surface at p (FitSurfaceNormal of `cloud`'s points of `runs` within
+/// normal_radius of p); false when there are too few or they are no surface patch. `pts` is
+/// scratch.
 bool NormalAt(const Cloud& cloud, const Eigen::Vector3f& p, const ScanRuns& runs, const M3c2Params& m,
               std::vector<Eigen::Vector3f>* pts, Eigen::Vector3f* n);
 /// The M3C2 cylinder at p: `cloud`'s normal there (NormalAt) oriented towards the sensor at

@@ -78,6 +78,37 @@ bool FitNormal(std::span<const Eigen::Vector3f> points, Eigen::Vector3f* normal,
   return normal->allFinite();
 }
 
+bool FitSurfaceNormal(std::span<const Eigen::Vector3f> points, const Eigen::Vector3f& core, float radius, float band,
+                      int min_points, float min_spread, float max_thickness, Eigen::Vector3f* normal) {
+  std::vector<Eigen::Vector3f> subset;
+  subset.reserve(points.size());
+  const float seed2 = 0.25f * radius * radius;
+  for (const auto& q : points) {
+    if ((q - core).squaredNorm() <= seed2) subset.push_back(q);
+  }
+  Eigen::Vector3f n;
+  if (!FitNormal(subset.size() >= 3 ? std::span<const Eigen::Vector3f>(subset) : points, &n)) return false;
+  Eigen::Vector3f centre = Eigen::Vector3f::Zero();
+  for (const auto& q : subset) centre += q;
+  centre = subset.empty() ? core : Eigen::Vector3f(centre / static_cast<float>(subset.size()));
+  constexpr int kRounds = 3;
+  for (int round = 0; round < kRounds; ++round) {
+    subset.clear();
+    for (const auto& q : points) {
+      if (std::abs((q - centre).dot(n)) <= band) subset.push_back(q);
+    }
+    if (static_cast<int>(subset.size()) < std::max(3, min_points)) return false;
+    const bool last = round + 1 == kRounds;
+    if (!FitNormal(subset, &n, last ? min_spread : 0.0f, last ? max_thickness : 1.0f)) return false;
+    centre.setZero();
+    for (const auto& q : subset) centre += q;
+    centre /= static_cast<float>(subset.size());
+  }
+  if (std::abs((core - centre).dot(n)) > band) return false;
+  *normal = n;
+  return true;
+}
+
 void DiscBasis(const Eigen::Vector3f& n, Eigen::Vector3f* e1, Eigen::Vector3f* e2) {
   *e1 = (std::abs(n.x()) < 0.9f ? Eigen::Vector3f::UnitX() : Eigen::Vector3f::UnitY()).cross(n).normalized();
   *e2 = n.cross(*e1);

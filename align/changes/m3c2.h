@@ -42,6 +42,9 @@ struct M3c2Params {
   float max_tilt_difference_deg = 20.0f;
   float min_compactness = 0.7f;   ///< layers less compact than this make a core inconsistent
   int min_normal_points = 10;     ///< the normal estimate needs this many points
+  /// Larger normal neighbourhoods are thinned evenly (every k-th point, in scan order) to about
+  /// this many: the normal's precision saturates long before (~1000 returns of 40 scans).
+  int max_normal_points = 400;
   /// The normal neighbourhood must be a surface patch, not a scan line: the spread along its
   /// weaker in-plane axis at least this fraction of normal_radius, and the spread across it
   /// at most max_normal_thickness of the weaker in-plane spread.
@@ -75,6 +78,16 @@ struct LayerStats {
 /// (a line of points, e.g. one lidar ring, or no dominant plane).
 bool FitNormal(std::span<const Eigen::Vector3f> points, Eigen::Vector3f* normal, float min_spread = 0.0f,
                float max_thickness = 1.0f);
+
+/// The normal of the surface the core lies on when the neighbourhood may hold more than one
+/// (a wall's foot holds floor and wall, an object's edge two faces; plain PCA tilts between
+/// them): a plane seeded by PCA of the points within half the neighbourhood's radius of
+/// `core`, then refitted (a few rounds) to the points within `band` metres of it (the range
+/// noise's ~3 sigma). False when FitNormal fails on those inliers, when fewer than
+/// min_points remain, or when the core itself lies farther than `band` from the plane (it
+/// sits on the minor surface). `radius`: the neighbourhood's radius around `core`, metres.
+bool FitSurfaceNormal(std::span<const Eigen::Vector3f> points, const Eigen::Vector3f& core, float radius, float band,
+                      int min_points, float min_spread, float max_thickness, Eigen::Vector3f* normal);
 
 /// The orthonormal basis (e1, e2) of the disc orthogonal to unit n that ProjectOntoAxis uses.
 void DiscBasis(const Eigen::Vector3f& n, Eigen::Vector3f* e1, Eigen::Vector3f* e2);

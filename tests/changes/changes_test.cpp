@@ -103,6 +103,33 @@ TEST(M3c2, NormalOfATiltedPlaneAndNoNormalFromALine) {
   EXPECT_FALSE(FitNormal(line, &n, 0.05f, 0.5f));
 }
 
+TEST(M3c2, SurfaceNormalNearAWallFootTiltsLessThanPlainPca) {
+  // Floor z = 0 for x < 0.3 and a wall x = 0.3 (2 cm noise), sampled on a 1 cm grid.
+  std::mt19937 rng(9);
+  std::normal_distribution<float> noise(0.0f, 0.02f);
+  std::vector<Eigen::Vector3f> pts;
+  const Eigen::Vector3f core(0.15f, 0.0f, 0.0f);  // on the floor, 0.15 m from the wall
+  for (float a = -0.5f; a <= 0.5f; a += 0.01f) {
+    for (float b = -0.5f; b <= 0.3f; b += 0.01f) pts.emplace_back(b, a, noise(rng));
+    for (float z = 0.0f; z <= 0.5f; z += 0.01f) pts.emplace_back(0.3f + noise(rng), a, z);
+  }
+  std::vector<Eigen::Vector3f> near;
+  for (const auto& q : pts) {
+    if ((q - core).norm() <= 0.25f) near.push_back(q);
+  }
+  const M3c2Params m;
+  Eigen::Vector3f n, pca;
+  ASSERT_TRUE(FitNormal(near, &pca));
+  ASSERT_TRUE(FitSurfaceNormal(near, core, m.normal_radius, m.surface_band, m.min_normal_points, 0.05f, m.max_normal_thickness, &n));
+  const double tilt_pca = std::acos(std::min(1.0f, std::abs(pca.z()))), tilt = std::acos(std::min(1.0f, std::abs(n.z())));
+  EXPECT_GT(tilt_pca, 5.0 * M_PI / 180);  // the wall drags plain PCA
+  EXPECT_LT(tilt, 0.5 * tilt_pca) << "surface normal tilt " << tilt * 180 / M_PI << " deg, PCA " << tilt_pca * 180 / M_PI;
+  // A core on the wall's face 0.15 m from the floor gets the wall's normal.
+  ASSERT_TRUE(FitSurfaceNormal(near, Eigen::Vector3f(0.3f, 0.0f, 0.15f), m.normal_radius, m.surface_band, m.min_normal_points,
+                               0.05f, m.max_normal_thickness, &n));
+  EXPECT_GT(std::abs(n.x()), 0.95f);
+}
+
 TEST(M3c2, OutermostTargetLayerAndObstructedOrInconsistentCores) {
   M3c2Params p;
   const auto ref = Plane(0.0f, 0.3f, 0.02f, 0.005f, 5);
@@ -310,9 +337,10 @@ TEST_F(SimulatedSpall, FindsTheSpallAsALossOfItsDepth) {
 }
 
 // Known defect (BENCHMARKS.md "Changes"): with perfect poses and no other change, a few
-// clusters of 3-5 cm appear on curved objects and at the foot of walls (two samplings of
-// one edge differ more than the LoD's standard errors say). Disabled until fixed; it names
-// each one when run (--gtest_also_run_disabled_tests).
+// clusters of 3-5 cm remain at the foot of walls, an object's foot and a cable tray's lip
+// (cores at the junction of two surfaces: the two sessions sample the two surfaces
+// differently). The surface normal (FitSurfaceNormal) removed 3 of the 7; disabled until the
+// rest are fixed; it names each one when run (--gtest_also_run_disabled_tests).
 TEST_F(SimulatedSpall, DISABLED_NothingElseAbove3cm) {
   auto r = Run(ChangeMethod::kM3c2);
   ASSERT_TRUE(r.ok()) << r.status().ToString();
