@@ -225,6 +225,12 @@ struct AlignmentRecord {
   /// One per T_asset_session_samples entry: how well the alignment constrains that pose
   /// (align/support.h); empty = unknown (alignments stored before schema version 6).
   std::vector<PoseSupport> support;
+  /// One per T_asset_session_samples entry: the 6x6 covariance of the placed pose
+  /// T_asset_lidar (= sample * the session's T_world_lidar) over [position (m, asset axes);
+  /// rotation (rad, asset axes, left perturbation)], the references' placement taken as
+  /// exact (AlignmentResult::covariance); empty = unknown (before schema version 7, rigid
+  /// baselines). Stored at float precision.
+  std::vector<Eigen::Matrix<double, 6, 6>> covariance;
   std::vector<RelativeTrajectory> relative;
   std::vector<StoredMatch> matches;
   AlignmentQuality quality;

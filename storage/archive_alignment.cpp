@@ -82,6 +82,17 @@ Status ValidateAlignment(const AlignmentRecord& a) {
       return InvalidArgument("AlignmentRecord.support[" + std::to_string(i) + "].gap_s must be >= 0");
     }
   }
+  if (!a.covariance.empty() && a.covariance.size() != a.T_asset_session_samples.size()) {
+    return InvalidArgument("AlignmentRecord.covariance has " + std::to_string(a.covariance.size()) + " entries for " +
+                           std::to_string(a.T_asset_session_samples.size()) + " samples (one each, or none)");
+  }
+  for (size_t i = 0; i < a.covariance.size(); ++i) {
+    const auto& c = a.covariance[i];
+    if (!c.allFinite() || (c.diagonal().array() < 0).any() || !c.isApprox(c.transpose(), 1e-9)) {
+      return InvalidArgument("AlignmentRecord.covariance[" + std::to_string(i) +
+                             "] must be finite and symmetric with a non-negative diagonal");
+    }
+  }
   for (size_t i = 0; i < a.relative.size(); ++i) {
     const std::string field = "AlignmentRecord.relative[" + std::to_string(i) + "]";
     if (a.relative[i].reference_session_id <= 0) return InvalidArgument(field + ".reference_session_id must be > 0");
@@ -131,17 +142,22 @@ Status ClearAlignment(Database& db, std::int64_t session_id) {
 Status InsertAlignmentRow(Archive::Impl& impl, std::int64_t session_id, const AlignmentRecord& a) {
   VLMA_RETURN_IF_ERROR(impl.CountRow());
   const bool with_support = impl.schema_version >= storage_internal::kPoseSupportSchemaVersion;
+  const bool with_covariance = impl.schema_version >= storage_internal::kPoseCovarianceSchemaVersion;
   VLMA_ASSIGN_OR_RETURN(
       Statement stmt,
       impl.db->Prepare(std::string("INSERT INTO alignments (session_id, state, message, method, spline, samples, "
                                    "num_relative_poses, spline_rmse_m, spline_iterations, total_ms, created_at, job_id") +
-                       (with_support ? ", support) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?)" : ") VALUES (?,?,?,?,?,?,?,?,?,?,?,?)")));
+                       (with_covariance ? ", support, covariance) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?)"
+                        : with_support  ? ", support) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?)"
+                                        : ") VALUES (?,?,?,?,?,?,?,?,?,?,?,?)")));
   stmt.Bind(1, session_id).Bind(2, static_cast<int>(a.state)).Bind(3, a.message).Bind(4, a.method);
   stmt.BindBlob(5, EncodeSplineParameters(a.T_asset_session)).BindBlob(6, EncodeTrajectory(a.T_asset_session_samples));
   stmt.Bind(7, a.quality.num_relative_poses).Bind(8, a.quality.spline_rmse_m).Bind(9, a.quality.spline_iterations);
   stmt.Bind(10, a.quality.total_ms).Bind(11, NowNs()).Bind(12, a.job_id);
   if (with_support && a.support.empty()) stmt.BindNull(13);
   else if (with_support) stmt.BindBlob(13, EncodePoseSupport(a.support));
+  if (with_covariance && a.covariance.empty()) stmt.BindNull(14);
+  else if (with_covariance) stmt.BindBlob(14, EncodePoseCovariances(a.covariance));
   return stmt.Run();
 }
 
@@ -351,6 +367,7 @@ Result<AlignmentRecord> Archive::LoadAlignment(std::int64_t session_id) {
                         db.Prepare(std::string("SELECT state, message, method, spline, samples, num_relative_poses, "
                                                "spline_rmse_m, spline_iterations, total_ms, created_at, job_id, ") +
                                    (impl_->schema_version >= storage_internal::kPoseSupportSchemaVersion ? "support" : "NULL") +
+                                   (impl_->schema_version >= storage_internal::kPoseCovarianceSchemaVersion ? ", covariance" : ", NULL") +
                                    " FROM alignments WHERE session_id = ?"));
   stmt.Bind(1, session_id);
   VLMA_ASSIGN_OR_RETURN(const bool row, stmt.Step());
@@ -384,6 +401,15 @@ Result<AlignmentRecord> Archive::LoadAlignment(std::int64_t session_id) {
                       std::to_string(a.T_asset_session_samples.size()) + " samples");
     }
     a.support = std::move(support).value();
+  }
+  if (!stmt.IsNull(12)) {
+    Result<std::vector<Eigen::Matrix<double, 6, 6>>> covariance = DecodePoseCovariances(stmt.BlobView(12));
+    if (!covariance.ok()) return covariance.status().WithContext(context);
+    if (covariance->size() != a.T_asset_session_samples.size()) {
+      return DataLoss(context + ": " + std::to_string(covariance->size()) + " covariances for " +
+                      std::to_string(a.T_asset_session_samples.size()) + " samples");
+    }
+    a.covariance = std::move(covariance).value();
   }
   VLMA_RETURN_IF_ERROR(ReadAlignmentChildren(db, session_id, a).WithContext(context));
   return a;

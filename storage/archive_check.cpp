@@ -191,15 +191,21 @@ Status BlobChecks(Database& db, CheckReport& report, Problems& problems) {
   }
   VLMA_ASSIGN_OR_RETURN(const std::int64_t version, db.QueryInt("PRAGMA user_version"));
   const std::string support = version >= storage_internal::kPoseSupportSchemaVersion ? "support" : "NULL";
-  if (Status st = DecodeAll(db, "SELECT session_id, spline, samples, " + support + " FROM alignments", report, problems,
+  const std::string covariance = version >= storage_internal::kPoseCovarianceSchemaVersion ? "covariance" : "NULL";
+  if (Status st = DecodeAll(db, "SELECT session_id, spline, samples, " + support + ", " + covariance + " FROM alignments",
+                            report, problems,
                                  [](const Statement& s, size_t* n) {
                                    const std::string what = "alignment of session " + Int(s, 0);
                                    *n = 2;
                                    VLMA_RETURN_IF_ERROR(Named(DecodeSplineParameters(s.BlobView(1)), what + " spline"));
                                    VLMA_RETURN_IF_ERROR(Named(DecodeTrajectory(s.BlobView(2)), what + " samples"));
-                                   if (s.IsNull(3)) return Status::Ok();
-                                   *n = 3;
-                                   return Named(DecodePoseSupport(s.BlobView(3)), what + " pose support");
+                                   if (!s.IsNull(3)) {
+                                     ++*n;
+                                     VLMA_RETURN_IF_ERROR(Named(DecodePoseSupport(s.BlobView(3)), what + " pose support"));
+                                   }
+                                   if (s.IsNull(4)) return Status::Ok();
+                                   ++*n;
+                                   return Named(DecodePoseCovariances(s.BlobView(4)), what + " pose covariance");
                                  });
       !st.ok()) {
     return st;

@@ -276,4 +276,35 @@ Result<std::vector<PoseSupport>> DecodePoseSupport(BlobView bytes) {
   return out;
 }
 
+Blob EncodePoseCovariances(std::span<const Eigen::Matrix<double, 6, 6>> covariance) {
+  ByteWriter w(8 + covariance.size() * 21 * 4);
+  w.Magic("VPC1");
+  w.U32(static_cast<std::uint32_t>(covariance.size()));
+  for (const auto& c : covariance) {
+    for (int i = 0; i < 6; ++i) {
+      for (int j = i; j < 6; ++j) w.F32(static_cast<float>(0.5 * (c(i, j) + c(j, i))));
+    }
+  }
+  return w.Take();
+}
+
+Result<std::vector<Eigen::Matrix<double, 6, 6>>> DecodePoseCovariances(BlobView bytes) {
+  ByteReader r(bytes);
+  if (!r.Magic("VPC1")) return Corrupt("pose covariance", "bad magic");
+  const std::uint32_t n = r.U32();
+  if (!r.CanHold(n, 21 * 4)) return Corrupt("pose covariance", "truncated (declares " + std::to_string(n) + " poses)");
+  std::vector<Eigen::Matrix<double, 6, 6>> out(n);
+  for (size_t k = 0; k < out.size(); ++k) {
+    auto& c = out[k];
+    for (int i = 0; i < 6; ++i) {
+      for (int j = i; j < 6; ++j) c(i, j) = c(j, i) = r.F32();
+    }
+    if (!c.allFinite() || (c.diagonal().array() < 0).any()) {
+      return Corrupt("pose covariance", "pose " + std::to_string(k) + " has a non-finite entry or a negative variance");
+    }
+  }
+  VLMA_RETURN_IF_ERROR(Finish(r, "pose covariance"));
+  return out;
+}
+
 }  // namespace vlma

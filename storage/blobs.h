@@ -59,6 +59,12 @@ Result<Calibration> DecodeCalibration(BlobView bytes);
 Blob EncodePoseSupport(std::span<const PoseSupport> support);
 Result<std::vector<PoseSupport>> DecodePoseSupport(BlobView bytes);
 
+/// "VPC1" | u32 n | n x 21 f32 (the upper triangle of a symmetric 6x6 covariance, row-major:
+/// c00 c01 .. c05 c11 .. c55, as io/covariance.h). Float precision (~7 digits) is ample for
+/// uncertainties. DATA_LOSS for a non-finite entry or a negative diagonal.
+Blob EncodePoseCovariances(std::span<const Eigen::Matrix<double, 6, 6>> covariance);
+Result<std::vector<Eigen::Matrix<double, 6, 6>>> DecodePoseCovariances(BlobView bytes);
+
 /// "VSP1" | i64 valid_begin, valid_end | u32 n | n x (i64 knot time, 7 f64 control pose).
 Blob EncodeSplineParameters(const SE3SplineParameters& parameters);
 Result<SE3SplineParameters> DecodeSplineParameters(BlobView bytes);

@@ -290,6 +290,13 @@ constexpr const char* kV6PoseSupport = R"sql(
 ALTER TABLE alignments ADD COLUMN support BLOB;
 )sql";
 
+// Version 7: per-pose covariance of an alignment's placed poses (storage/blobs.h
+// EncodePoseCovariances; deleted with its alignments row, which cascades from sessions); NULL
+// for alignments stored before it (uncertainty unknown).
+constexpr const char* kV7PoseCovariance = R"sql(
+ALTER TABLE alignments ADD COLUMN covariance BLOB;
+)sql";
+
 /// v3 data step: the fingerprint of every vocabulary stored before the column existed.
 Status FillVocabularyFingerprints(Database& db) {
   VLMA_ASSIGN_OR_RETURN(Statement select,
@@ -311,7 +318,7 @@ Status FillVocabularyFingerprints(Database& db) {
   return Status::Ok();
 }
 
-constexpr std::array<Migration, 6> kMigrations = {{
+constexpr std::array<Migration, 7> kMigrations = {{
     {1, "core tables: assets, sessions, keyframes, scans, alignments", kV1CoreTables, nullptr, false},
     {2, "jobs and uploads", kV2JobsUploads, nullptr, false},
     {3, "vocabulary fingerprints; keyframe position and session order indexes", kV3FingerprintsIndexes,
@@ -322,6 +329,7 @@ constexpr std::array<Migration, 6> kMigrations = {{
      true},
     {6, "per-pose support of alignments (supported / extrapolated / unsupported)", kV6PoseSupport, nullptr,
      false},
+    {7, "per-pose covariance of alignments (position and rotation uncertainty)", kV7PoseCovariance, nullptr, false},
 }};
 
 }  // namespace

@@ -33,6 +33,9 @@ int LatestSchemaVersion();
 /// The first version with alignments.support (per-pose support); older files (and archives
 /// opened at an older testing_schema_version) neither store nor load it.
 constexpr int kPoseSupportSchemaVersion = 6;
+/// The first version with alignments.covariance (per-pose 6x6 covariance, blobs.h
+/// EncodePoseCovariances); older files neither store nor load it.
+constexpr int kPoseCovarianceSchemaVersion = 7;
 
 /// Refuses SQLite files that are not vlma archives (another application id, or tables
 /// without ours): FAILED_PRECONDITION. Read-only; run before changing anything (WAL).

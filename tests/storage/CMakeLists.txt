@@ -2,5 +2,5 @@
 # damaged blobs), so it links SQLite itself.
 find_package(SQLite3 REQUIRED)
 vlma_add_test(NAME storage_test
-  SOURCES storage_test.cpp archive_security_test.cpp scan_codec_test.cpp
+  SOURCES storage_test.cpp archive_security_test.cpp scan_codec_test.cpp covariance_storage_test.cpp
   LIBS vlma_storage vlma_align vlma_io vlma_core SQLite::SQLite3)
