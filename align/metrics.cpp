@@ -11,6 +11,7 @@
 #include <Eigen/SVD>
 
 #include "align/kdtree.h"
+#include "core/se3.h"
 
 namespace vlma {
 namespace {
@@ -451,6 +452,8 @@ Result<AlignedAteStats> ComputeAlignedAte(const Trajectory& aligned_target,
       if (err < e.error_m) {
         e.error_m = err;
         e.rotation_error_deg = RotationErrorDeg(aligned, truth);
+        e.position_error = aligned.translation() - truth.translation();
+        e.rotation_error = LogSO3(aligned.linear() * truth.linear().transpose());
       }
     }
     for (size_t a = 0; a < truths.size(); ++a) {
@@ -479,6 +482,83 @@ Result<AlignedAteStats> ComputeAlignedAte(const Trajectory& aligned_target,
   out.rotation_rmse_deg = rot.rmse;
   out.rotation_max_deg = rot.max;
   out.reference_pairs = ref.corrections.size();
+  return out;
+}
+
+// ------------------------------------------------------------------ covariance coverage
+
+namespace {
+
+/// e^T P^-1 e, or infinity when P is not positive definite.
+double Mahalanobis2(const Eigen::Vector3d& e, const Eigen::Matrix3d& P) {
+  const Eigen::LLT<Eigen::Matrix3d> llt(0.5 * (P + P.transpose()));
+  if (llt.info() != Eigen::Success) return std::numeric_limits<double>::infinity();
+  return e.dot(llt.solve(e));
+}
+
+}  // namespace
+
+Result<CovarianceCoverage> ComputeCovarianceCoverage(const AlignedAteStats& ate, const PoseCovariances& covariances,
+                                                     double max_time_difference_s) {
+  if (!(std::isfinite(max_time_difference_s) && max_time_difference_s >= 0.0)) {
+    return InvalidArgument("covariance coverage: max_time_difference_s must be finite and >= 0");
+  }
+  if (covariances.stamps.size() != covariances.covariance.size()) {
+    return InvalidArgument("covariance coverage: " + std::to_string(covariances.covariance.size()) +
+                           " covariances for " + std::to_string(covariances.stamps.size()) + " stamps");
+  }
+  constexpr double kChi2_3_95 = 7.814727903251178;  // chi2 quantile, 3 degrees of freedom, 0.95
+  constexpr double kZ95 = 1.959963984540054;        // two-sided normal quantile, 0.95
+  const TimeNs tol = FromSeconds(max_time_difference_s);
+  CovarianceCoverage out;
+  double nees_p = 0, nees_r = 0;
+  std::array<size_t, 3> in_axis{}, in_rot_axis{};
+  size_t in_p = 0, in_r = 0;
+  for (const AtePose& e : ate.poses) {
+    double d2p = std::numeric_limits<double>::quiet_NaN(), d2r = d2p;
+    const auto it = std::lower_bound(covariances.stamps.begin(), covariances.stamps.end(), e.stamp);
+    size_t j = covariances.stamps.size();
+    TimeNs best = tol + 1;
+    for (auto c : {it, it == covariances.stamps.begin() ? it : std::prev(it)}) {
+      if (c == covariances.stamps.end()) continue;
+      const TimeNs d = *c > e.stamp ? *c - e.stamp : e.stamp - *c;
+      if (d < best) {
+        best = d;
+        j = static_cast<size_t>(c - covariances.stamps.begin());
+      }
+    }
+    if (j < covariances.stamps.size()) {
+      const Eigen::Matrix<double, 6, 6>& C = covariances.covariance[j];
+      d2p = Mahalanobis2(e.position_error, C.topLeftCorner<3, 3>());
+      d2r = Mahalanobis2(e.rotation_error, C.bottomRightCorner<3, 3>());
+      ++out.poses;
+      in_p += d2p <= kChi2_3_95;
+      in_r += d2r <= kChi2_3_95;
+      nees_p += std::min(d2p, 1e6);
+      nees_r += std::min(d2r, 1e6);
+      for (int a = 0; a < 3; ++a) {
+        in_axis[static_cast<size_t>(a)] += std::abs(e.position_error(a)) <= kZ95 * std::sqrt(std::max(0.0, C(a, a)));
+        in_rot_axis[static_cast<size_t>(a)] +=
+            std::abs(e.rotation_error(a)) <= kZ95 * std::sqrt(std::max(0.0, C(a + 3, a + 3)));
+      }
+      out.sigma_m.push_back(std::sqrt(std::max(0.0, C.topLeftCorner<3, 3>().trace() / 3.0)));
+    }
+    out.position_d2.push_back(d2p);
+    out.rotation_d2.push_back(d2r);
+  }
+  if (out.poses == 0) {
+    return InvalidArgument("covariance coverage: none of the " + std::to_string(ate.poses.size()) +
+                           " evaluated poses has a covariance within " + std::to_string(max_time_difference_s) + " s");
+  }
+  const double n = static_cast<double>(out.poses);
+  out.position = static_cast<double>(in_p) / n;
+  out.rotation = static_cast<double>(in_r) / n;
+  for (size_t a = 0; a < 3; ++a) {
+    out.position_axis[a] = static_cast<double>(in_axis[a]) / n;
+    out.rotation_axis[a] = static_cast<double>(in_rot_axis[a]) / n;
+  }
+  out.position_nees = nees_p / (3.0 * n);
+  out.rotation_nees = nees_r / (3.0 * n);
   return out;
 }
 

@@ -12,12 +12,14 @@
 /// Errors: invalid input (empty clouds/trajectories, bad options, nothing to evaluate) is
 /// INVALID_ARGUMENT with a message naming the problem; nothing is asserted.
 
+#include <array>
 #include <cstddef>
 #include <limits>
 #include <string>
 
 #include "core/status.h"
 #include "core/types.h"
+#include "io/covariance.h"
 #include "io/pointcloud.h"
 #include "io/trajectory.h"
 
@@ -140,6 +142,11 @@ struct AtePose {
   TimeNs stamp = 0;                 ///< target stamp
   double error_m = 0;               ///< position error against the pass that agrees best
   double rotation_error_deg = 0;    ///< rotation error against that pass, degrees
+  /// The same errors as vectors in the reference world frame: p_aligned - p_truth (m) and
+  /// Log(R_aligned R_truth^T) (rad; the left perturbation of io/covariance.h, so a pose
+  /// covariance can be checked against them).
+  Eigen::Vector3d position_error = Eigen::Vector3d::Zero();
+  Eigen::Vector3d rotation_error = Eigen::Vector3d::Zero();
   double nearest_pass_error_m = 0;  ///< against the pass of the nearest reference sample
   double reference_distance_m = 0;  ///< true distance to the nearest reference sample
   int passes = 1;                   ///< reference passes near the pose
@@ -189,5 +196,28 @@ Result<AlignedAteStats> ComputeAlignedAte(const Trajectory& aligned_target,
                                           const Trajectory& reference_estimate,
                                           const Trajectory& reference_truth,
                                           const AlignedAteOptions& options = {});
+
+// ------------------------------------------------------------------ covariance coverage
+
+/// How well per-pose covariances (io/covariance.h: over [position (m); rotation (rad, left
+/// perturbation)] in the aligned frame) describe the true errors of ComputeAlignedAte: the
+/// fraction of poses inside the 95 % bound. Calibrated: all near 0.95, NEES near 1.
+struct CovarianceCoverage {
+  size_t poses = 0;       ///< evaluated poses that have a covariance (nearest stamp within tolerance)
+  double position = 0;    ///< fraction with e^T P^-1 e <= chi2_3(0.95) = 7.815 (P: 3x3 position block)
+  double rotation = 0;    ///< the same with the rotation error and block
+  std::array<double, 3> position_axis{};  ///< fraction with |e_i| <= 1.96 sigma_i, x y z
+  std::array<double, 3> rotation_axis{};  ///< the same about x y z
+  double position_nees = 0, rotation_nees = 0;  ///< mean e^T P^-1 e / 3 (1 when calibrated)
+  /// Per AtePose of the input, in its order: the squared Mahalanobis distances (NaN: no
+  /// covariance; inf: a covariance that is not positive definite).
+  std::vector<double> position_d2, rotation_d2;
+  std::vector<double> sigma_m;  ///< sqrt(trace(P) / 3) of each pose counted, m
+};
+
+/// INVALID_ARGUMENT for a bad tolerance, mismatched sizes, or no evaluated pose with a
+/// covariance. Covariance stamps must be increasing (as ReadCovarianceCsv checks).
+Result<CovarianceCoverage> ComputeCovarianceCoverage(const AlignedAteStats& ate, const PoseCovariances& covariances,
+                                                     double max_time_difference_s = 0.01);
 
 }  // namespace vlma

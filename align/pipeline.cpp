@@ -1,6 +1,7 @@
 #include "align/pipeline.h"
 
 #include <algorithm>
+#include <cmath>
 #include <atomic>
 #include <limits>
 #include <map>
@@ -15,6 +16,7 @@
 #include "align/pipeline_internal.h"
 #include "align/registration.h"
 #include "core/se3.h"
+#include "io/covariance.h"
 
 /// The pipeline of the paper's Figure 1, top-down (AlignWith): place-recognition
 /// candidates (align/candidates.h), registration of the aggregates (align/registration.h,
@@ -259,6 +261,25 @@ Status AdmitConsistent(const Session& tgt, const PipelineOptions& o, AlignmentRe
   return Status::Ok();
 }
 
+/// res.covariance (one per target pose, PoseCovariance) and res.uncertainty from the fit's
+/// covariance.
+void SetPoseCovariances(const SplineCovariance& covariance, const Trajectory& target, AlignmentResult& res) {
+  res.covariance.reserve(target.size());
+  for (size_t i = 0; i < target.size(); ++i) {
+    res.covariance.push_back(PoseCovariance(res.spline, covariance, target.stamps[i], target.poses[i]));
+  }
+  PoseUncertaintySummary& u = res.uncertainty;
+  u.valid = true;
+  u.estimated = covariance.estimated;
+  u.registration_sigma_m = std::sqrt(covariance.variance_factor) * covariance.measurement_sigma_m;
+  u.registration_sigma_deg = std::sqrt(covariance.rotation_variance_factor) * covariance.measurement_sigma_rad * 180.0 / M_PI;
+  u.translation_inflation = covariance.translation_inflation;
+  u.rotation_inflation = covariance.rotation_inflation;
+  const CovarianceSummary summary = SummarizeCovariances(res.covariance);
+  u.median_sigma_m = summary.median_sigma_m;
+  u.max_sigma_m = summary.max_sigma_m;
+}
+
 void AssignVerdicts(AlignmentResult& res) {
   for (auto& c : res.candidates) {
     if (c.verdict == "thinned") continue;
@@ -278,6 +299,8 @@ Status FitTrajectory(const Session& tgt, const PipelineOptions& o, AlignmentResu
   const auto t0 = Clock::now();
   SplineFitOptions so = o.spline;
   so.mode = o.method == Method::kVlma ? SplineMode::kSpline : SplineMode::kRigid;
+  so.compute_covariance = o.pose_covariance;
+  SplineCovariance covariance;
   if (o.method == Method::kVma || o.method == Method::kLma) {
     res.spline = SE3Spline::Constant(res.relative.front().T_ref_target, res.relative.front().target_time,
                                      res.relative.front().target_time);
@@ -286,12 +309,21 @@ Status FitTrajectory(const Session& tgt, const PipelineOptions& o, AlignmentResu
     if (!fit.ok()) return fit.status().WithContext("fitting T_ref_target(t)");
     res.spline = fit->spline;
     res.spline_summary = fit->summary;
+    covariance = std::move(fit->covariance);
   }
   res.stages.push_back({"trajectory", res.relative.size(), res.relative.size(), MsSince(t0)});
   res.aligned = ApplyAlignment(res.spline, tgt.trajectory);
+  std::vector<double> sigma_m;
+  if (o.pose_covariance && covariance.valid) {
+    const auto t_cov = Clock::now();
+    SetPoseCovariances(covariance, tgt.trajectory, res);
+    for (const auto& c : res.covariance) sigma_m.push_back(PositionSigmaM(c));
+    res.uncertainty.time_ms = MsSince(t_cov) + res.spline_summary.covariance_ms;
+  }
   std::vector<TimeNs> relative_times;
   for (const auto& m : res.relative) relative_times.push_back(m.target_time);
-  SetSupport(relative_times, o, res);
+  res.support = ComputeSupport(relative_times, res.aligned.stamps, o.support, sigma_m);
+  res.support_summary = Summarize(res.support);
   return Status::Ok();
 }
 

@@ -72,6 +72,18 @@ struct MatchCandidate {
   std::string verdict;           ///< the first stage that rejected it, "thinned", or "accepted"
 };
 
+/// How the per-pose covariances of an alignment were obtained (align/spline.h
+/// SplineCovariance); maps onto report.json's "uncertainty".
+struct PoseUncertaintySummary {
+  bool valid = false;      ///< covariances computed (options.pose_covariance and a fit that allows it)
+  bool estimated = false;  ///< the registration noise came from the residuals (else the options' sigmas)
+  /// One registration's estimated accuracy (global variance factor x the options' sigma), m / deg.
+  double registration_sigma_m = 0, registration_sigma_deg = 0;
+  double translation_inflation = 1, rotation_inflation = 1;  ///< serial-correlation factors
+  double median_sigma_m = 0, max_sigma_m = 0;  ///< over the aligned poses: sqrt(trace(position cov) / 3)
+  double time_ms = 0;  ///< covariance of the control poses + every pose's covariance
+};
+
 struct AlignmentResult {
   enum class Status { kAligned, kNoOverlap };
   Status status = Status::kNoOverlap;
@@ -86,6 +98,12 @@ struct AlignmentResult {
   /// One per aligned pose: how well the relative poses constrain it (align/support.h).
   std::vector<PoseSupport> support;
   SupportSummary support_summary;
+  /// One per aligned pose when uncertainty.valid, else empty: the 6x6 covariance of the
+  /// aligned pose T_frame_lidar over [position (m, frame axes); rotation (rad, frame axes,
+  /// left perturbation R_true = Exp(dtheta) R)] (align/spline.h PoseCovariance). Row-major
+  /// symmetric; io/covariance.h writes it.
+  std::vector<Eigen::Matrix<double, 6, 6>> covariance;
+  PoseUncertaintySummary uncertainty;
   std::vector<StageReport> stages;
   size_t reference_keyframes = 0, target_queries = 0, vocabulary_words = 0;
   double total_ms = 0;

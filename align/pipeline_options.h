@@ -112,6 +112,9 @@ struct PipelineOptions {
   RelativeFilterOptions filter;
   SplineFitOptions spline;
   SupportOptions support;               ///< which placed poses count as supported
+  /// Per aligned pose a 6x6 covariance (AlignmentResult::covariance; spline.compute_covariance
+  /// for the final fit, whatever spline.compute_covariance says). A few ms on a 30 s pair.
+  bool pose_covariance = true;
   int min_relative_poses = 2;           ///< fewer consistent poses: no_overlap
   double lma_stride_s = 1.0;            ///< lma: one target query aggregate per this many s
   /// At most one visual and one lidar candidate registered per this many s of target time:

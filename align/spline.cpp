@@ -394,20 +394,23 @@ SplineCovariance EstimateCovariance(ceres::Problem& problem, const std::vector<d
       J(r, crs.cols[static_cast<size_t>(k)]) = crs.values[static_cast<size_t>(k)];
     }
   }
-  // Every residual block is [translation (3); rotation (3)]. Two variance components, one per
-  // kind (the options' sigmas fix their ratio only as a first guess), estimated from the
-  // measurement residuals and applied to measurement and smoothness rows alike; a few
+  // Every residual block is [translation (3); rotation (3)] along the target world's axes.
+  // Four variance components (the options' sigmas fix their ratios only as a first guess),
+  // estimated from the measurement residuals and applied to measurement and smoothness rows
+  // alike: SLAM worlds are gravity-aligned, and registration and drift err differently
+  // horizontally and vertically, in tilt (observable from gravity) and in yaw (not). A few
   // rounds, each reweighting the normal equations with the previous estimate.
   const size_t n_meas = measurements.size();
-  const auto is_rotation = [](Eigen::Index row) { return row % 6 >= 3; };
-  double ss[2] = {0.0, 0.0};
-  for (size_t i = 0; i < 6 * n_meas; ++i) ss[is_rotation(static_cast<Eigen::Index>(i))] += residuals[i] * residuals[i];
-  double factor[2] = {1.0, 1.0}, redundancy[2] = {0.0, 0.0};
+  constexpr std::array<int, 6> kComponentOf = {0, 0, 1, 2, 2, 3};
+  constexpr std::array<double, 4> kRowsPerMeasurement = {2, 1, 2, 1};
+  const auto component = [&](Eigen::Index row) { return static_cast<size_t>(kComponentOf[static_cast<size_t>(row % 6)]); };
+  std::array<double, 4> ss{}, factor{1, 1, 1, 1}, redundancy{};
+  for (size_t i = 0; i < 6 * n_meas; ++i) ss[component(static_cast<Eigen::Index>(i))] += residuals[i] * residuals[i];
   Eigen::MatrixXd inv;
   bool estimated = false;
-  for (int round = 0; round < 4; ++round) {
+  for (int round = 0; round < 6; ++round) {
     Eigen::VectorXd w(J.rows());
-    for (Eigen::Index r = 0; r < J.rows(); ++r) w(r) = 1.0 / factor[is_rotation(r)];
+    for (Eigen::Index r = 0; r < J.rows(); ++r) w(r) = 1.0 / factor[component(r)];
     const Eigen::MatrixXd A = J.transpose() * w.asDiagonal() * J;
     const Eigen::LDLT<Eigen::MatrixXd> ldlt(A);
     if (ldlt.info() != Eigen::Success || !(ldlt.vectorD().array() > 1e-12 * std::max(1.0, A.diagonal().maxCoeff())).all()) {
@@ -415,37 +418,42 @@ SplineCovariance EstimateCovariance(ceres::Problem& problem, const std::vector<d
     }
     inv = ldlt.solve(Eigen::MatrixXd::Identity(A.rows(), A.cols()));
     // Hat-matrix diagonal of the measurement rows: the parameters each component uses up.
-    double used[2] = {0.0, 0.0};
+    std::array<double, 4> used{};
     for (Eigen::Index r = 0; r < static_cast<Eigen::Index>(6 * n_meas); ++r) {
-      used[is_rotation(r)] += w(r) * J.row(r).dot(inv * J.row(r).transpose());
+      used[component(r)] += w(r) * J.row(r).dot(inv * J.row(r).transpose());
     }
     bool ok = true;
-    for (int c = 0; c < 2; ++c) {
-      redundancy[c] = 3.0 * static_cast<double>(n_meas) - used[c];
+    for (size_t c = 0; c < 4; ++c) {
+      redundancy[c] = kRowsPerMeasurement[c] * static_cast<double>(n_meas) - used[c];
       ok = ok && redundancy[c] >= 3.0;
     }
     if (!ok) break;
     estimated = true;
-    const double next[2] = {ss[0] / redundancy[0], ss[1] / redundancy[1]};
-    const bool stable = std::abs(next[0] / factor[0] - 1) < 0.01 && std::abs(next[1] / factor[1] - 1) < 0.01;
-    factor[0] = next[0];
-    factor[1] = next[1];
+    bool stable = true;
+    for (size_t c = 0; c < 4; ++c) {
+      // A component whose residuals vanish (exact data) keeps a tiny positive factor.
+      const double next = std::max(ss[c] / redundancy[c], 1e-12);
+      stable = stable && std::abs(next / factor[c] - 1) < 0.01;
+      factor[c] = next;
+    }
     if (stable) break;
   }
   if (estimated) {
     // Covariance under the final weights.
     Eigen::VectorXd w(J.rows());
-    for (Eigen::Index r = 0; r < J.rows(); ++r) w(r) = 1.0 / factor[is_rotation(r)];
+    for (Eigen::Index r = 0; r < J.rows(); ++r) w(r) = 1.0 / factor[component(r)];
     const Eigen::MatrixXd A = J.transpose() * w.asDiagonal() * J;
     const Eigen::LDLT<Eigen::MatrixXd> ldlt(A);
     if (ldlt.info() != Eigen::Success) return out;
     inv = ldlt.solve(Eigen::MatrixXd::Identity(A.rows(), A.cols()));
-    out.variance_factor = factor[0];
-    out.rotation_variance_factor = factor[1];
-    out.redundancy = redundancy[0] + redundancy[1];
+    out.component_factor = factor;
+    // Pooled translation and rotation factors: the reference of the local factors.
+    out.variance_factor = std::max(1e-12, (ss[0] + ss[1]) / (redundancy[0] + redundancy[1]));
+    out.rotation_variance_factor = std::max(1e-12, (ss[2] + ss[3]) / (redundancy[2] + redundancy[3]));
+    out.translation_redundancy = redundancy[0] + redundancy[1];
+    out.rotation_redundancy = redundancy[2] + redundancy[3];
+    out.redundancy = out.translation_redundancy + out.rotation_redundancy;
     out.estimated = true;
-    out.translation_redundancy = redundancy[0];
-    out.rotation_redundancy = redundancy[1];
     // Serial correlation: neighbouring measurements share errors (overlapping aggregates, the
     // reference's local drift), so they are worth less than independent ones. The lag-1
     // autocorrelation rho of the time-ordered residuals inflates each component's variance
@@ -453,19 +461,21 @@ SplineCovariance EstimateCovariance(ceres::Problem& problem, const std::vector<d
     std::vector<size_t> order(n_meas);
     for (size_t i = 0; i < n_meas; ++i) order[i] = i;
     std::sort(order.begin(), order.end(), [&](size_t a, size_t b) { return times[a] < times[b]; });
-    for (int c = 0; c < 2; ++c) {
-      double lag = 0.0, zero = 0.0;
-      for (size_t k = 0; k < n_meas; ++k) {
-        for (size_t a = 0; a < 3; ++a) {
-          const double x = residuals[6 * order[k] + 3 * static_cast<size_t>(c) + a];
-          zero += x * x;
-          if (k + 1 < n_meas) lag += x * residuals[6 * order[k + 1] + 3 * static_cast<size_t>(c) + a];
-        }
+    std::array<double, 4> lag{}, zero{};
+    for (size_t k = 0; k < n_meas; ++k) {
+      for (size_t a = 0; a < 6; ++a) {
+        const size_t c = static_cast<size_t>(kComponentOf[a]);
+        const double x = residuals[6 * order[k] + a];
+        zero[c] += x * x;
+        if (k + 1 < n_meas) lag[c] += x * residuals[6 * order[k + 1] + a];
       }
-      const double rho = zero > 0 ? std::clamp(lag / zero, 0.0, 0.9) : 0.0;
-      const double inflation = (1.0 + rho) / (1.0 - rho);
-      (c == 0 ? out.translation_inflation : out.rotation_inflation) = inflation;
     }
+    for (size_t c = 0; c < 4; ++c) {
+      const double rho = zero[c] > 0 ? std::clamp(lag[c] / zero[c], 0.0, 0.9) : 0.0;
+      out.component_inflation[c] = (1.0 + rho) / (1.0 - rho);
+    }
+    out.translation_inflation = std::max(out.component_inflation[0], out.component_inflation[1]);
+    out.rotation_inflation = std::max(out.component_inflation[2], out.component_inflation[3]);
     for (size_t i = 0; i < n_meas; ++i) {
       double t2 = 0.0, r2 = 0.0;
       for (size_t k = 0; k < 3; ++k) {
@@ -484,7 +494,7 @@ SplineCovariance EstimateCovariance(ceres::Problem& problem, const std::vector<d
 // Robust rigid fit in the centred parameterisation; returns D = T * A_c.
 Rigid<double> SolveRigid(std::span<const RelativePoseMeasurement> ms, const Eigen::Vector3d& centre,
                          const SplineFitOptions& o, ceres::Solver::Summary* summary, int* residuals,
-                         SplineCovariance* covariance) {
+                         SplineCovariance* covariance, double* covariance_ms) {
   const Pose init = MedoidMeasurement(ms, o);
   const Rigid<double> init_r = ToRigid(init);
   PoseBlock block = ToBlock({init_r.q, init_r.t + init_r.q * centre});
@@ -502,7 +512,11 @@ Rigid<double> SolveRigid(std::span<const RelativePoseMeasurement> ms, const Eige
   *residuals = problem.NumResiduals();
   std::vector<TimeNs> times;
   for (const RelativePoseMeasurement& m : ms) times.push_back(m.target_time);
-  if (covariance) *covariance = EstimateCovariance(problem, {block.data()}, ids, {}, centre, times);
+  if (covariance) {
+    const auto t0 = std::chrono::steady_clock::now();
+    *covariance = EstimateCovariance(problem, {block.data()}, ids, {}, centre, times);
+    *covariance_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+  }
   return LoadBlock(block.data());
 }
 
@@ -636,12 +650,15 @@ Result<SplineFitResult> FitSE3Spline(std::span<const RelativePoseMeasurement> ms
   int rigid_residuals = 0;
   const bool constant = o.mode == SplineMode::kRigid || t_min == t_max;
   SplineCovariance rigid_covariance;
+  double rigid_covariance_ms = 0.0;
   const Rigid<double> rigid = SolveRigid(ms, centre, o, &rigid_summary, &rigid_residuals,
-                                         constant && o.compute_covariance ? &rigid_covariance : nullptr);
+                                         constant && o.compute_covariance ? &rigid_covariance : nullptr,
+                                         &rigid_covariance_ms);
   summary.rigid_init_iterations = static_cast<int>(rigid_summary.iterations.size()) - 1;
 
   if (constant) {
     result.covariance = rigid_covariance;
+    summary.covariance_ms = rigid_covariance_ms;
     summary.degenerate_to_constant = o.mode == SplineMode::kSpline;
     CopySummary(rigid_summary, &summary);
     summary.num_residuals = rigid_residuals;
@@ -711,12 +728,15 @@ Result<SplineFitResult> FitSE3Spline(std::span<const RelativePoseMeasurement> ms
     ceres::Solve(SolverOptions(o, true), &problem, &solve_summary);
     CopySummary(solve_summary, &summary);
     if (o.compute_covariance) {
+      const auto t_cov = std::chrono::steady_clock::now();
       std::vector<double*> params;
       for (PoseBlock& b : blocks) params.push_back(b.data());
       std::vector<TimeNs> times;
       for (const RelativePoseMeasurement& m : ms) times.push_back(m.target_time);
       result.covariance = EstimateCovariance(problem, params, measurement_ids, prior_ids, centre, times);
       result.covariance.local_bandwidth_s = 2.0 * ToSeconds(dt);
+      summary.covariance_ms =
+          std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_cov).count();
     }
     summary.num_residuals = problem.NumResiduals();
     summary.num_control_poses = num_control;
@@ -846,18 +866,29 @@ Eigen::Matrix<double, 6, 6> PoseCovariance(const SE3Spline& spline, const Spline
   }
   (void)X0;
   out = J * cov.control.block(6 * first, 6 * first, 6 * count, 6 * count) * J.transpose();
-  // Local quality: scale the position and rotation parts by the local / global factors.
+  // Local quality: scale the position and rotation parts by the local / global factors and
+  // each axis by its component's serial-correlation inflation (the frame's z is the target
+  // world's: both worlds are gravity-aligned).
+  constexpr std::array<size_t, 6> kComponentOfAxis = {0, 0, 1, 2, 2, 3};
+  const double local_t = cov.LocalVarianceFactor(t, false) / std::max(1e-300, cov.variance_factor);
+  const double local_r = cov.LocalVarianceFactor(t, true) / std::max(1e-300, cov.rotation_variance_factor);
   Eigen::Matrix<double, 6, 1> d;
-  d.head<3>().setConstant(std::sqrt(cov.translation_inflation * cov.LocalVarianceFactor(t, false) / cov.variance_factor));
-  d.tail<3>().setConstant(std::sqrt(cov.rotation_inflation * cov.LocalVarianceFactor(t, true) / cov.rotation_variance_factor));
-  out = d.asDiagonal() * (0.5 * (out + out.transpose())) * d.asDiagonal();
-  // Floor: the local accuracy of one registration. Neighbouring registrations share much of
-  // their error (overlapping aggregates, the reference's local drift), and a slowly varying
-  // error is indistinguishable from drift, so averaging them cannot beat one of them.
+  for (int k = 0; k < 6; ++k) {
+    d(k) = std::sqrt(cov.component_inflation[kComponentOfAxis[static_cast<size_t>(k)]] * (k < 3 ? local_t : local_r));
+  }
+  // (into a temporary: diagonal products are lazy and would read `out` while writing it)
+  const Eigen::Matrix<double, 6, 6> symmetric = 0.5 * (out + out.transpose());
+  out = d.asDiagonal() * symmetric * d.asDiagonal();
+  // Floor: the local accuracy of one registration, per axis. Neighbouring registrations share
+  // much of their error (overlapping aggregates, the reference's local drift), and a slowly
+  // varying error is indistinguishable from drift, so averaging them cannot beat one of them.
   if (cov.estimated) {
-    const double ft = cov.LocalVarianceFactor(t, false) * std::pow(cov.measurement_sigma_m, 2);
-    const double fr = cov.LocalVarianceFactor(t, true) * std::pow(cov.measurement_sigma_rad, 2);
-    for (int k = 0; k < 6; ++k) out(k, k) += std::max(0.0, (k < 3 ? ft : fr) - out(k, k));
+    for (int k = 0; k < 6; ++k) {
+      const double sigma2 = k < 3 ? std::pow(cov.measurement_sigma_m, 2) : std::pow(cov.measurement_sigma_rad, 2);
+      const double floor =
+          (k < 3 ? local_t : local_r) * cov.component_factor[kComponentOfAxis[static_cast<size_t>(k)]] * sigma2;
+      out(k, k) += std::max(0.0, floor - out(k, k));
+    }
   }
   // Outside the measured span the curve is constant; the relative transform is not.
   const TimeNs beyond = t < p.valid_begin ? p.valid_begin - t : t > p.valid_end ? t - p.valid_end : 0;

@@ -20,6 +20,7 @@
 /// Thread safety: SE3Spline is an immutable value type; const methods are thread-safe.
 /// FitSE3Spline is reentrant (each call owns its Ceres problem).
 
+#include <array>
 #include <span>
 #include <string>
 #include <vector>
@@ -109,9 +110,8 @@ struct SplineFitOptions {
   int max_iterations = 100;         ///< Ceres iterations per solve
   double function_tolerance = 1e-10;
   int num_threads = 1;
-  /// Estimate the fit's uncertainty (SplineFitResult::covariance; off by default: not yet
-  /// wired into the pipeline's outputs nor checked for calibration); a few ms for a 60 s
-  /// session.
+  /// Estimate the fit's uncertainty (SplineFitResult::covariance). Off by default here; the
+  /// pipeline turns it on for its final fit (PipelineOptions::pose_covariance).
   bool compute_covariance = false;
 
   /// OK, or INVALID_ARGUMENT naming the offending field.
@@ -130,16 +130,19 @@ struct SplineFitSummary {
   double knot_spacing_s = 0.0;  ///< 0 for a constant result
   bool degenerate_to_constant = false;  ///< spline mode, but all measurements at one time
   double time_ms = 0.0;         ///< wall time of the whole fit
+  double covariance_ms = 0.0;   ///< of which the covariance (compute_covariance)
   std::string message;          ///< Ceres' termination message of the final solve
 };
 
 /// The uncertainty of a fitted spline (FitSE3Spline with compute_covariance): the covariance
 /// of its control poses from the fit's normal equations (measurements and smoothness terms,
 /// robust loss applied, at the solution), with the measurement noise estimated from the data:
-/// the options' sigmas are only relative weights. Two variance components, translation and
-/// rotation (every residual is [translation (3); rotation (3)], sigma-normalised), are
-/// estimated from the measurement residuals r_c,
-///   sigma_c^2 = sum r_c^2 / (3 n - p_c),   p_c = sum over those rows of the hat matrix
+/// the options' sigmas are only relative weights. Four variance components (every residual is
+/// [translation (3); rotation (3)] along the target world's axes, sigma-normalised; SLAM
+/// worlds are gravity-aligned, so horizontal x y, vertical z, tilt rx ry and yaw rz err
+/// differently) are estimated from the measurement residuals r_c of their k_c rows per
+/// measurement (2, 1, 2, 1),
+///   sigma_c^2 = sum r_c^2 / (k_c n - p_c),   p_c = sum over those rows of the hat matrix
 /// diagonal (the parameters the component uses up), iterated with the normal equations
 /// reweighted by 1 / sigma_c^2 (a simplified Foerstner / Helmert variance component
 /// estimation; smoothness rows reweighted alike). With too few measurements to estimate them
@@ -149,9 +152,9 @@ struct SplineFitSummary {
 /// rotation parts by local factors: the kernel-weighted mean of the measurements' squared
 /// residuals near t (Gaussian kernel, sigma = local_bandwidth_s = 2 knot spacings, the global
 /// factor counted as one measurement), times the redundancy correction 3 n / (3 n - p_c),
-/// times the serial-correlation inflation (1 + rho) / (1 - rho) of that component. Its
-/// diagonal is floored at the local accuracy of one registration (local factor x the
-/// options' sigma^2): neighbouring registrations share much of their error (overlapping
+/// times the serial-correlation inflation (1 + rho) / (1 - rho) of each axis' component. Its
+/// diagonal is floored at the local accuracy of one registration (local / global factor x
+/// the axis' component factor x the options' sigma^2): neighbouring registrations share much of their error (overlapping
 /// aggregates, the reference's local drift), and an error that varies slowly is
 /// indistinguishable from drift, so averaging them cannot beat one of them.
 /// Outside the measured span the curve is held at its end value while the true relative
@@ -163,8 +166,11 @@ struct SplineCovariance {
   /// (D_k = C_k * translation(centre); Ceres' EigenQuaternion x Euclidean3 tangent).
   Eigen::MatrixXd control;
   Eigen::Vector3d centre = Eigen::Vector3d::Zero();  ///< target-world centroid of the anchors, m
-  double variance_factor = 1.0;           ///< sigma_c^2 of the translation component
-  double rotation_variance_factor = 1.0;  ///< ... of the rotation component
+  /// sigma_c^2 of the four components: horizontal translation (x, y), vertical (z), tilt
+  /// (rotation about x, y), yaw (about z), along the target world's axes.
+  std::array<double, 4> component_factor{1.0, 1.0, 1.0, 1.0};
+  double variance_factor = 1.0;           ///< pooled sigma_c^2 of the translation components
+  double rotation_variance_factor = 1.0;  ///< ... of the rotation components
   bool estimated = false;                 ///< the factors came from the residuals
   double redundancy = 0.0;                ///< 6 n - p_eff over both components
   double translation_redundancy = 0.0, rotation_redundancy = 0.0;
@@ -176,7 +182,8 @@ struct SplineCovariance {
   double local_bandwidth_s = 4.0;     ///< kernel sigma of the local factors, seconds
   /// (1 + rho) / (1 - rho) from the lag-1 autocorrelation rho (clamped to [0, 0.9]) of the
   /// time-ordered residuals, per component: correlated neighbours are not independent.
-  double translation_inflation = 1.0, rotation_inflation = 1.0;
+  std::array<double, 4> component_inflation{1.0, 1.0, 1.0, 1.0};  ///< per component, as component_factor
+  double translation_inflation = 1.0, rotation_inflation = 1.0;  ///< the larger of their components' 
   /// The options' measurement sigmas (m, rad): with a local factor, one registration's
   /// accuracy, the floor of PoseCovariance's diagonal.
   double measurement_sigma_m = 0.2, measurement_sigma_rad = 1.0 * M_PI / 180.0;

@@ -4,6 +4,8 @@
 
 #include <unistd.h>
 
+#include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
@@ -85,7 +87,7 @@ void DefineOfflineAlignArgs(CLI::App& app, OfflineAlignArgs& a) {
   const char* g = "Offline align (vlma align --reference REF --target TGT --out OUT)";
   app.add_option("--target", a.target, "target session folder")->group(g);
   app.add_option("--out", a.out, "output folder: aligned_trajectory.tum, pose_support.csv (per pose: supported | "
-                                 "extrapolated | unsupported), relative_trajectory.tum, matches.csv, report.json, "
+                                 "extrapolated | unsupported), aligned_covariance.csv (per pose 6x6 covariance, sigmas), relative_trajectory.tum, matches.csv, report.json, "
                                  "merged_map.ply, alignment.png")->group(g);
   app.add_option("--threads", a.pipeline.num_threads, "worker threads")->group(g);
   app.add_option("--registration-stride", a.pipeline.registration_stride_s,
@@ -93,6 +95,8 @@ void DefineOfflineAlignArgs(CLI::App& app, OfflineAlignArgs& a) {
   app.add_option("--scan-voxel", a.pipeline.scan_voxel, "scan voxel, metres")->group(g);
   app.add_flag("--quiet", a.quiet, "no progress bar")->group(g);
   app.add_flag("--no-map", a.no_map, "do not write merged_map.ply")->group(g);
+  app.add_flag("--no-covariance", a.no_covariance,
+               "do not estimate the per-pose covariance (no aligned_covariance.csv)")->group(g);
   app.add_flag("--full-resolution-source", a.full_resolution_source,
                "fine GICP with the target aggregate at 0.15 m instead of its 0.3 m voxel centroids")->group(g);
   app.add_flag("--no-depth-guess", a.no_depth_guess, "start GICP from zero translation (the paper's eq. 4.5)")->group(g);
@@ -122,6 +126,7 @@ int AlignCommand(const OfflineAlignArgs& args) {
   o.depth_guess_skips_coarse = !args.coarse_after_depth_guess;
   o.voxelized_registration = !args.point_gicp;
   o.lidar_only_where_needed = args.lidar_where_needed;
+  o.pose_covariance = !args.no_covariance;
   if (auto st = o.Validate(); !st.ok()) return BadInput(st.message());
 
   auto ref = Load(args.reference, "reference");
@@ -143,6 +148,11 @@ int AlignCommand(const OfflineAlignArgs& args) {
   if (st.ok()) st = WriteRelativeTrajectory(out / "relative_trajectory.tum", *r);
   if (st.ok() && r->status == AlignmentResult::Status::kAligned) st = WriteTum(out / "aligned_trajectory.tum", r->aligned);
   if (st.ok() && r->status == AlignmentResult::Status::kAligned) st = WritePoseSupportCsv(out / "pose_support.csv", *r);
+  std::error_code stale;
+  fs::remove(out / "aligned_covariance.csv", stale);  // never leave one of an earlier run beside a new trajectory
+  if (st.ok() && r->status == AlignmentResult::Status::kAligned && r->uncertainty.valid) {
+    st = WriteCovarianceCsv(out / "aligned_covariance.csv", *r);
+  }
   if (!st.ok()) return BadInput(st.ToString());
   PointCloud ref_map, tgt_map;
   if (!args.no_map) {
@@ -167,6 +177,34 @@ int AlignCommand(const OfflineAlignArgs& args) {
   return r->status == AlignmentResult::Status::kAligned ? 0 : 3;
 }
 
+namespace {
+
+void PrintCoverage(const CovarianceCoverage& c) {
+  std::printf("covariance coverage (aligned_covariance.csv, %zu poses): inside the 95 %% bound: position %.3f "
+              "(x %.3f y %.3f z %.3f), rotation %.3f (x %.3f y %.3f z %.3f); NEES position %.2f rotation %.2f\n",
+              c.poses, c.position, c.position_axis[0], c.position_axis[1], c.position_axis[2], c.rotation,
+              c.rotation_axis[0], c.rotation_axis[1], c.rotation_axis[2], c.position_nees, c.rotation_nees);
+}
+
+template <typename Field>
+void AddCoverageFields(const CovarianceCoverage& c, Field& field) {
+  field("coverage_poses", static_cast<double>(c.poses));
+  field("coverage95_position", c.position);
+  field("coverage95_rotation", c.rotation);
+  const char* axes[3] = {"x", "y", "z"};
+  for (size_t a = 0; a < 3; ++a) {
+    field(std::string("coverage95_") + axes[a], c.position_axis[a]);
+    field(std::string("coverage95_r") + axes[a], c.rotation_axis[a]);
+  }
+  field("nees_position", c.position_nees);
+  field("nees_rotation", c.rotation_nees);
+  std::vector<double> s = c.sigma_m;
+  std::sort(s.begin(), s.end());
+  if (!s.empty()) field("sigma_median_m", s[s.size() / 2]);
+}
+
+}  // namespace
+
 void DefineEvaluateArgs(CLI::App& app, EvaluateArgs& a) {
   app.footer(
       "ATE (rmse, mean, median, max; evo conventions, no extra alignment) of OUT/aligned_trajectory.tum\n"
@@ -174,6 +212,8 @@ void DefineEvaluateArgs(CLI::App& app, EvaluateArgs& a) {
       "reference's true path; where the reference passes a place twice, against each pass (the one\n"
       "that agrees counts; poses whose passes disagree are reported as ambiguous); rotation error;\n"
       "ASD/AVD at R = 0.2 m (CloudCompare) and point-to-point error of the merged maps.\n"
+      "With OUT/aligned_covariance.csv: the fraction of poses whose true error lies inside the 95 % bound\n"
+      "of the pose covariance (position: Mahalanobis^2 <= chi2_3 = 7.815; per axis |e| <= 1.96 sigma; rotation).\n"
       "Writes OUT/evaluation.json and OUT/ate_errors.csv (errors per pose).");
   app.add_option("--reference", a.reference, "reference session folder")->required();
   app.add_option("--target", a.target, "target session folder")->required();
@@ -235,15 +275,37 @@ int EvaluateCommand(const EvaluateArgs& args) {
       field("ate_ambiguous_max_m", ate->ambiguous.max);
       field("ate_nearest_pass_rmse_m", ate->nearest_pass.rmse);
       field("ate_nearest_pass_max_m", ate->nearest_pass.max);
+      // The alignment's own uncertainty against the true errors (aligned_covariance.csv).
+      std::optional<CovarianceCoverage> coverage;
+      if (fs::exists(dir / "aligned_covariance.csv")) {
+        auto cov = ReadCovarianceCsv(dir / "aligned_covariance.csv");
+        if (!cov.ok()) return BadInput(cov.status().message());
+        auto c = ComputeCovarianceCoverage(*ate, *cov);
+        if (c.ok()) {
+          coverage = std::move(c).value();
+          PrintCoverage(*coverage);
+          AddCoverageFields(*coverage, field);
+        } else {
+          std::printf("covariance coverage: %s\n", c.status().message().c_str());
+        }
+      }
       // Per-pose errors, for plots of error against time (where a spike sits).
       std::ofstream csv(dir / "ate_errors.csv");
       csv << "target_time_s,error_m,rotation_error_deg,ambiguous,passes,pass_spread_m,nearest_pass_error_m,"
-             "reference_distance_m\n"
+             "reference_distance_m,error_x_m,error_y_m,error_z_m,rotation_error_x_rad,rotation_error_y_rad,"
+             "rotation_error_z_rad,position_mahalanobis2,rotation_mahalanobis2\n"
           << std::setprecision(15);
-      for (const AtePose& e : ate->poses) {
+      for (size_t i = 0; i < ate->poses.size(); ++i) {
+        const AtePose& e = ate->poses[i];
         csv << ToSeconds(e.stamp) << "," << e.error_m << "," << e.rotation_error_deg << "," << (e.ambiguous ? 1 : 0) << ","
-            << e.passes << "," << e.pass_spread_m << "," << e.nearest_pass_error_m << "," << e.reference_distance_m
-            << "\n";
+            << e.passes << "," << e.pass_spread_m << "," << e.nearest_pass_error_m << "," << e.reference_distance_m;
+        for (int a = 0; a < 3; ++a) csv << "," << e.position_error(a);
+        for (int a = 0; a < 3; ++a) csv << "," << e.rotation_error(a);
+        csv << ",";
+        if (coverage && std::isfinite(coverage->position_d2[i])) csv << coverage->position_d2[i];
+        csv << ",";
+        if (coverage && std::isfinite(coverage->rotation_d2[i])) csv << coverage->rotation_d2[i];
+        csv << "\n";
       }
     } else {
       std::printf("ATE: %s\n", ate.status().message().c_str());

@@ -19,7 +19,7 @@ struct OfflineAlignArgs {
   std::string reference, target, out;  ///< session folders, output folder
   std::string method = "vlma";
   bool no_scancontext = false, no_verify = false, no_lidar_retrieval = false;
-  bool quiet = false, no_map = false;
+  bool quiet = false, no_map = false, no_covariance = false;
   bool full_resolution_source = false, no_depth_guess = false, coarse_after_depth_guess = false;
   bool point_gicp = false, lidar_where_needed = false;
   PipelineOptions pipeline;  ///< --threads, --registration-stride, --scan-voxel bind here

@@ -9,6 +9,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "core/se3.h"
+#include "io/covariance.h"
 
 namespace vlma::cli {
 namespace {
@@ -97,7 +98,14 @@ Status WriteReportJson(const std::filesystem::path& path, const AlignmentResult&
     const SupportSummary& s = r.support_summary;
     j << "  \"support\": {\"supported\": " << s.supported << ", \"extrapolated\": " << s.extrapolated
       << ", \"unsupported\": " << s.unsupported << ", \"supported_fraction\": " << s.supported_fraction()
-      << ", \"max_gap_s\": " << (std::isfinite(s.max_gap_s) ? s.max_gap_s : -1.0) << "}\n";
+      << ", \"max_gap_s\": " << (std::isfinite(s.max_gap_s) ? s.max_gap_s : -1.0) << "},\n";
+    const PoseUncertaintySummary& u = r.uncertainty;
+    j << "  \"uncertainty\": {\"valid\": " << (u.valid ? "true" : "false") << ", \"estimated\": "
+      << (u.estimated ? "true" : "false") << ", \"registration_sigma_m\": " << u.registration_sigma_m
+      << ", \"registration_sigma_deg\": " << u.registration_sigma_deg << ", \"translation_inflation\": "
+      << u.translation_inflation << ", \"rotation_inflation\": " << u.rotation_inflation
+      << ", \"median_sigma_m\": " << u.median_sigma_m << ", \"max_sigma_m\": " << u.max_sigma_m
+      << ", \"time_ms\": " << u.time_ms << "}\n";
   } else {
     j << "  \"transform\": null\n";
   }
@@ -130,6 +138,17 @@ Status WritePoseSupportCsv(const std::filesystem::path& path, const AlignmentRes
   }
   if (!f) return Internal("cannot write " + path.string());
   return Status::Ok();
+}
+
+Status WriteCovarianceCsv(const std::filesystem::path& path, const AlignmentResult& r) {
+  PoseCovariances c;
+  c.stamps = r.aligned.stamps;
+  c.covariance = r.covariance;
+  if (c.covariance.size() != c.stamps.size()) {
+    return Internal("alignment has " + std::to_string(c.covariance.size()) + " covariances for " +
+                    std::to_string(c.stamps.size()) + " aligned poses");
+  }
+  return vlma::WriteCovarianceCsv(path, c);
 }
 
 Status WriteMergedMap(const std::filesystem::path& path, const PointCloud& ref, const PointCloud& tgt) {

@@ -1,6 +1,6 @@
 #pragma once
 /// Files written by `vlma align`: matches.csv, report.json, relative_trajectory.tum,
-/// pose_support.csv, merged_map.ply and alignment.png (top-down figure). All in the
+/// pose_support.csv, aligned_covariance.csv, merged_map.ply and alignment.png (top-down figure). All in the
 /// reference world frame.
 
 #include <filesystem>
@@ -21,6 +21,9 @@ Status WriteRelativeTrajectory(const std::filesystem::path& path, const Alignmen
 /// One row per aligned pose: target_time_s, status (supported | extrapolated | unsupported),
 /// gap_s (to the nearest accepted relative pose; -1 = none), sigma_m (empty = unknown).
 Status WritePoseSupportCsv(const std::filesystem::path& path, const AlignmentResult& r);
+/// aligned_covariance.csv (io/covariance.h): one row per aligned pose. INTERNAL when the
+/// result has no covariance per aligned pose (check r.uncertainty.valid first).
+Status WriteCovarianceCsv(const std::filesystem::path& path, const AlignmentResult& r);
 /// Reference map (grey-green) + aligned target map (blue), PLY with colours.
 Status WriteMergedMap(const std::filesystem::path& path, const PointCloud& reference_map,
                       const PointCloud& target_map);

@@ -176,7 +176,8 @@ int HistoryTable(Remote& r, const HistoryArgs& a) {
   if (grpc::Status s = r.Call(&Stub::GetAssetHistory, req, &h); !s.ok()) return r.Report("GetAssetHistory", s);
   if (r.opts().json) return PrintJson(h);
   Table t({{"SESSION", true}, {"NAME"}, {"CAPTURED"}, {"STATE"}, {"X", true}, {"Y", true}, {"Z", true},
-           {"YAW deg", true}, {"MAX DEV m", true}, {"SUPPORTED %", true}, {"JOB", true}});
+           {"YAW deg", true}, {"MAX DEV m", true}, {"SUPPORTED %", true}, {"SIGMA m", true}, {"MAX SIGMA m", true},
+           {"SIGMA deg", true}, {"JOB", true}});
   for (const v1::HistoryEntry& e : h.entries()) {
     std::vector<std::string> row = {std::to_string(e.session_id()), e.session_name(), Ts(e.capture_time()),
                                     StateName(e.state())};
@@ -186,8 +187,12 @@ int HistoryTable(Remote& r, const HistoryArgs& a) {
       row.push_back(FormatFixed(YawDeg(p), 2));
       row.push_back(FormatFixed(e.max_deviation_m(), 3));
       row.push_back(FormatFixed(100.0 * e.supported_fraction(), 1));
+      const bool known = e.max_sigma_m() > 0 || e.state() == v1::SESSION_STATE_ROOT;
+      row.push_back(known ? FormatFixed(e.median_sigma_m(), 3) : "-");
+      row.push_back(known ? FormatFixed(e.max_sigma_m(), 3) : "-");
+      row.push_back(known ? FormatFixed(e.median_sigma_deg(), 3) : "-");
     } else {
-      row.insert(row.end(), 6, "-");
+      row.insert(row.end(), 9, "-");
     }
     row.push_back(IdOrDash(e.alignment_job_id()));
     t.AddRow(std::move(row));
@@ -207,6 +212,7 @@ int ExportTrajectory(Remote& r, const ExportArgs& a) {
   req.set_session_id(a.session_id);
   req.set_frame(a.frame);
   req.set_format("tum");
+  req.set_with_covariance(a.with_covariance);
   v1::ExportTrajectoryResponse resp;
   if (grpc::Status s = r.Call(&Stub::ExportTrajectory, req, &resp); !s.ok()) return r.Report("ExportTrajectory", s);
   if (a.out == "-") {
@@ -215,9 +221,14 @@ int ExportTrajectory(Remote& r, const ExportArgs& a) {
     return kExitOk;
   }
   if (Status st = WriteFileAtomic(a.out, resp.text()); !st.ok()) return Fail(st.message(), kExitUsage);
+  const std::string covariance = CovariancePath(a.out);
+  if (a.with_covariance) {
+    if (Status st = WriteFileAtomic(covariance, resp.covariance_csv()); !st.ok()) return Fail(st.message(), kExitUsage);
+  }
   if (r.opts().json) return PrintJson(resp);
   std::cout << "wrote " << a.out << ": " << resp.samples_size() << " poses of session " << a.session_id
             << ", frame " << resp.frame() << " (" << resp.format() << ")\n";
+  if (a.with_covariance) std::cout << "wrote " << covariance << ": " << resp.uncertainty_size() << " pose covariances\n";
   return kExitOk;
 }
 

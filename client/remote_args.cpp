@@ -337,6 +337,14 @@ void DefineExportArgs(CLI::App& app, ExportArgs& a) {
   app.add_option("--out", a.out, "output file; '-' prints a trajectory")->required();
   app.add_option_function<double>(
       "--voxel", [&a](const double& v) { a.voxel_m = v, a.voxel_given = true; }, "map voxel, metres");
+  app.add_flag("--with-covariance", a.with_covariance,
+               "trajectory, frame asset: also write each pose's 6x6 covariance (position m, rotation rad) and sigmas "
+               "beside --out as STEM_covariance.csv");
+}
+
+std::string CovariancePath(const std::string& out) {
+  const std::filesystem::path p(out);
+  return (p.parent_path() / (p.stem().string() + "_covariance.csv")).string();
 }
 
 Status CheckExportArgs(ExportArgs& a) {
@@ -348,6 +356,11 @@ Status CheckExportArgs(ExportArgs& a) {
   if (a.voxel_given) {
     if (a.what != "map") return InvalidArgument("--voxel only applies to export map");
     if (!(a.voxel_m > 0)) return InvalidArgument("--voxel must be > 0 metres, got " + std::to_string(a.voxel_m));
+  }
+  if (a.with_covariance) {
+    if (a.what != "trajectory") return InvalidArgument("--with-covariance only applies to export trajectory");
+    if (a.frame != "asset") return InvalidArgument("--with-covariance needs --frame asset (the covariance's frame)");
+    if (a.out == "-") return InvalidArgument("--with-covariance writes a file beside --out: --out needs a file name");
   }
   return Status::Ok();
 }

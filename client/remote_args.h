@@ -106,7 +106,12 @@ struct ExportArgs {
   std::string out;
   double voxel_m = 0;  ///< map only; 0: server default
   bool voxel_given = false;
+  /// trajectory only: also write each pose's covariance to CovariancePath(out).
+  bool with_covariance = false;
 };
+/// Where `export trajectory --with-covariance --out OUT` writes the covariance CSV: beside
+/// OUT, its stem + "_covariance.csv" (aligned.tum -> aligned_covariance.csv).
+std::string CovariancePath(const std::string& out);
 struct CreateAssetArgs {
   std::string name, display_name, description;
 };

@@ -1,5 +1,6 @@
 #include "io/covariance.h"
 
+#include <algorithm>
 #include <charconv>
 #include <cmath>
 #include <fstream>
@@ -28,6 +29,31 @@ std::vector<std::string_view> SplitComma(std::string_view s) {
 }
 
 }  // namespace
+
+double PositionSigmaM(const Eigen::Matrix<double, 6, 6>& c) {
+  return std::sqrt(std::max(0.0, c.topLeftCorner<3, 3>().trace() / 3.0));
+}
+
+double RotationSigmaDeg(const Eigen::Matrix<double, 6, 6>& c) {
+  return std::sqrt(std::max(0.0, c.bottomRightCorner<3, 3>().trace() / 3.0)) * 180.0 / M_PI;
+}
+
+CovarianceSummary SummarizeCovariances(const std::vector<Eigen::Matrix<double, 6, 6>>& covariance) {
+  CovarianceSummary out;
+  if (covariance.empty()) return out;
+  std::vector<double> m, d;
+  for (const auto& c : covariance) {
+    m.push_back(PositionSigmaM(c));
+    d.push_back(RotationSigmaDeg(c));
+  }
+  out.max_sigma_m = *std::max_element(m.begin(), m.end());
+  const auto mid = static_cast<std::ptrdiff_t>(m.size() / 2);
+  std::nth_element(m.begin(), m.begin() + mid, m.end());
+  std::nth_element(d.begin(), d.begin() + mid, d.end());
+  out.median_sigma_m = m[static_cast<size_t>(mid)];
+  out.median_sigma_deg = d[static_cast<size_t>(mid)];
+  return out;
+}
 
 std::string FormatCovarianceCsv(const PoseCovariances& c) {
   std::ostringstream out;

@@ -25,6 +25,17 @@ struct PoseCovariances {
   std::vector<Eigen::Matrix<double, 6, 6>> covariance;  ///< symmetric, one per stamp
 };
 
+/// sqrt(trace / 3) of the position block, m, and of the rotation block, degrees: one figure
+/// per pose for tables and summaries.
+double PositionSigmaM(const Eigen::Matrix<double, 6, 6>& covariance);
+double RotationSigmaDeg(const Eigen::Matrix<double, 6, 6>& covariance);
+
+/// Median and largest PositionSigmaM, median RotationSigmaDeg over poses (0 when empty).
+struct CovarianceSummary {
+  double median_sigma_m = 0, max_sigma_m = 0, median_sigma_deg = 0;
+};
+CovarianceSummary SummarizeCovariances(const std::vector<Eigen::Matrix<double, 6, 6>>& covariance);
+
 std::string FormatCovarianceCsv(const PoseCovariances& c);
 Status WriteCovarianceCsv(const std::filesystem::path& path, const PoseCovariances& c);
 /// INVALID_ARGUMENT (file:line, column) for a bad header, wrong column count, a non-number,

@@ -2,12 +2,14 @@
 
 #include <google/protobuf/util/json_util.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <ctime>
 
 #include "core/se3.h"
+#include "io/covariance.h"
 #include "server/status_map.h"
 
 namespace vlma::server {
@@ -104,6 +106,24 @@ v1::PoseSupportStatus ToProto(SupportStatus status) {
     case SupportStatus::kUnsupported: return v1::POSE_SUPPORT_STATUS_UNSUPPORTED;
   }
   return v1::POSE_SUPPORT_STATUS_UNSPECIFIED;
+}
+
+v1::PoseUncertainty ToProto(const Eigen::Matrix<double, 6, 6>& c) {
+  v1::PoseUncertainty out;
+  const auto sigma = [&](int k) { return std::sqrt(std::max(0.0, c(k, k))); };
+  constexpr double kDeg = 180.0 / M_PI;
+  out.set_sigma_x_m(sigma(0));
+  out.set_sigma_y_m(sigma(1));
+  out.set_sigma_z_m(sigma(2));
+  out.set_sigma_rx_deg(sigma(3) * kDeg);
+  out.set_sigma_ry_deg(sigma(4) * kDeg);
+  out.set_sigma_rz_deg(sigma(5) * kDeg);
+  out.set_sigma_position_m(PositionSigmaM(c));
+  out.set_sigma_rotation_deg(RotationSigmaDeg(c));
+  for (int r = 0; r < 6; ++r) {
+    for (int col = r; col < 6; ++col) out.add_covariance(c(r, col));
+  }
+  return out;
 }
 
 v1::PoseSupport ToProto(const PoseSupport& support) {

@@ -30,6 +30,9 @@ v1::SessionState ToProto(AlignmentState state);
 v1::PoseSupportStatus ToProto(SupportStatus status);
 /// Infinite gap / unknown sigma become -1.
 v1::PoseSupport ToProto(const PoseSupport& support);
+/// Sigmas (m, deg), their summaries and the 21 upper-triangle entries of a pose covariance
+/// (io/covariance.h conventions).
+v1::PoseUncertainty ToProto(const Eigen::Matrix<double, 6, 6>& covariance);
 v1::JobState ToProto(JobState state);
 /// UNSPECIFIED -> nullopt; unknown numbers -> INVALID_ARGUMENT.
 Result<std::optional<JobState>> FromProto(v1::JobState state);

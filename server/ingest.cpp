@@ -333,6 +333,7 @@ Result<ArchiveAlignment> AlignInArchive(Archive& archive, std::int64_t session_i
   rec.T_asset_session = r.spline.parameters();
   rec.T_asset_session_samples = Samples(r.spline, tgt.trajectory);
   if (r.support.size() == rec.T_asset_session_samples.size()) rec.support = r.support;  // same stamps
+  if (r.covariance.size() == rec.T_asset_session_samples.size()) rec.covariance = r.covariance;
   KeyframeSelect light;
   light.with_bow = false;
   light.with_scancontext = false;

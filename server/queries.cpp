@@ -12,6 +12,7 @@
 #include "align/kdtree.h"
 #include "align/spline.h"
 #include "align/voxel.h"
+#include "io/covariance.h"
 #include "server/convert.h"
 
 namespace vlma::server {
@@ -231,6 +232,8 @@ Result<v1::Alignment> BuildAlignment(Archive& archive, std::int64_t session_id) 
     out.set_message("the root session defines the asset frame");
     AddSamples(IdentitySamples(t), out.mutable_samples());
     *out.mutable_spline() = ToProto(SE3Spline::Constant(Pose::Identity(), session.begin_time, session.end_time).parameters());
+    const v1::PoseUncertainty exact = ToProto(Eigen::Matrix<double, 6, 6>::Zero().eval());
+    for (size_t i = 0; i < t.size(); ++i) *out.add_uncertainty() = exact;  // it defines the frame
     return out;
   }
   const AlignmentRecord& a = *stored;
@@ -251,6 +254,9 @@ Result<v1::Alignment> BuildAlignment(Archive& archive, std::int64_t session_id) 
   if (!a.T_asset_session.control_poses.empty()) *out.mutable_spline() = ToProto(a.T_asset_session);
   if (a.support.size() == static_cast<size_t>(out.samples_size())) {
     for (const PoseSupport& s : a.support) *out.add_support() = ToProto(s);
+  }
+  if (a.covariance.size() == static_cast<size_t>(out.samples_size())) {
+    for (const auto& c : a.covariance) *out.add_uncertainty() = ToProto(c);
   }
   for (const RelativeTrajectory& r : a.relative) {
     v1::RelativeTrajectory* rt = out.add_relative();
@@ -276,6 +282,9 @@ Result<v1::Alignment> BuildAlignment(Archive& archive, std::int64_t session_id) 
   q.set_supported_poses(static_cast<int>(support.supported));
   q.set_extrapolated_poses(static_cast<int>(support.extrapolated));
   q.set_unsupported_poses(static_cast<int>(support.unsupported));
+  const CovarianceSummary uncertainty = SummarizeCovariances(a.covariance);
+  q.set_median_sigma_m(uncertainty.median_sigma_m);
+  q.set_max_sigma_m(uncertainty.max_sigma_m);
   AddStages(a.quality, &out);
   return out;
 }
@@ -299,11 +308,30 @@ Result<v1::ExportTrajectoryResponse> ExportTrajectory(Archive& archive, const v1
   out.set_format(format);
   AddSamples(out_t, out.mutable_samples());
   out.set_text(ToTumText(out_t));
+  if (request.with_covariance() && frame.name != "asset") {
+    return InvalidArgument("with_covariance: the covariance is of the pose in the asset frame; export with frame "
+                           "'asset' (got '" + frame.name + "')");
+  }
   if (frame.uses_alignment()) {
     // The alignment's samples are at the trajectory's stamps: one support entry per pose.
     Result<AlignmentRecord> a = archive.LoadAlignment(session.id);
     if (a.ok() && a->support.size() == t.size()) {
       for (const PoseSupport& s : a->support) *out.add_support() = ToProto(s);
+    }
+    if (request.with_covariance()) {
+      PoseCovariances c;
+      c.stamps = t.stamps;
+      if (session.alignment_state == AlignmentState::kRoot) {
+        c.covariance.assign(t.size(), Eigen::Matrix<double, 6, 6>::Zero());  // it defines the frame
+      } else if (a.ok() && a->covariance.size() == t.size()) {
+        c.covariance = a->covariance;
+      } else {
+        return FailedPrecondition(SessionName(session.id) +
+                                  "'s alignment has no stored covariance (aligned before schema version 7 or by a "
+                                  "rigid baseline method); align it again to get one");
+      }
+      for (const auto& m : c.covariance) *out.add_uncertainty() = ToProto(m);
+      out.set_covariance_csv(FormatCovarianceCsv(c));
     }
   }
   return out;
@@ -391,6 +419,12 @@ Result<v1::AssetHistory> BuildHistory(Archive& archive, const std::string& asset
       e->set_supported_fraction(support.supported_fraction());
       e->set_extrapolated_poses(static_cast<int>(support.extrapolated));
       e->set_unsupported_poses(static_cast<int>(support.unsupported));
+    }
+    if (a.ok()) {
+      const CovarianceSummary u = SummarizeCovariances(a->covariance);
+      e->set_median_sigma_m(u.median_sigma_m);
+      e->set_max_sigma_m(u.max_sigma_m);
+      e->set_median_sigma_deg(u.median_sigma_deg);
     }
     const Pose summary = spline->Evaluate(s.begin_time + (s.end_time - s.begin_time) / 2);
     *e->mutable_t_asset_session() = ToProto(summary);

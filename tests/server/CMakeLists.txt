@@ -23,3 +23,11 @@ vlma_add_test(NAME bad_input_test
   SOURCES bad_input_test.cpp
   LIBS vlma_service vlma_client_util vlma_sim vlma_transport vlma_io vlma_core PkgConfig::CPPHTTPLIB)
 target_compile_definitions(bad_input_test PRIVATE VLMA_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+# The alignment uncertainty through the API, REST and CLI, over an archive written by the
+# storage fixtures (no alignment runs). Links SQLite for the fixtures' raw access.
+find_package(SQLite3 REQUIRED)
+vlma_add_test(NAME uncertainty_api_test
+  SOURCES uncertainty_api_test.cpp
+  LIBS vlma_service vlma_storage vlma_transport vlma_align vlma_io vlma_core PkgConfig::CPPHTTPLIB SQLite::SQLite3)
+target_include_directories(uncertainty_api_test PRIVATE ${PROJECT_SOURCE_DIR}/tests/storage)
+add_dependencies(uncertainty_api_test vlma)
