@@ -12,6 +12,7 @@
 #include "align/pipeline.h"
 #include "io/session.h"
 #include "sim/simulator.h"
+#include "tests/pipeline/bridge_set.h"
 #include "tests/sim_cache.h"
 #include "tests/test_util.h"
 
@@ -32,14 +33,7 @@ double Ate(const AlignmentResult& r, const Session& ref, const Session& tgt) {
 class BridgeSessions : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
-    sim::SimOptions o;
-    o.scene = sim::SceneKind::kBridge;
-    o.seed = 21;
-    o.sessions = 4;
-    o.duration = 16;
-    o.routes = {sim::RouteMode::kSame, sim::RouteMode::kReverse, sim::RouteMode::kPartial};
-    o.foreign = true;
-    auto r = test::CachedSimulation(o);
+    auto r = test::CachedSimulation(test::BridgeSetOptions());
     ASSERT_TRUE(r.ok()) << r.status().ToString();
     dir_ = new fs::path(*r);
   }
