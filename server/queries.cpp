@@ -327,7 +327,7 @@ Result<v1::ExportTrajectoryResponse> ExportTrajectory(Archive& archive, const v1
         c.covariance = a->covariance;
       } else {
         return FailedPrecondition(SessionName(session.id) +
-                                  "'s alignment has no stored covariance (aligned before schema version 7 or by a "
+                                  "'s alignment has no stored covariance (aligned before schema version 8 or by a "
                                   "rigid baseline method); align it again to get one");
       }
       for (const auto& m : c.covariance) *out.add_uncertainty() = ToProto(m);

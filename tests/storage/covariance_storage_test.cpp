@@ -1,4 +1,4 @@
-// The per-pose covariance of an alignment in the archive (schema version 7): round trip at
+// The per-pose covariance of an alignment in the archive (schema version 8): round trip at
 // float precision, optional (archives from version 6 stay readable), checked on store and
 // load, deleted with its session.
 #include <gtest/gtest.h>
@@ -154,7 +154,7 @@ TEST(ArchiveCovariance, Version6ArchivesStayReadableAndMigrate) {
   auto archive = OpenOrDie(dir.db());
   ASSERT_NE(archive, nullptr);
   EXPECT_EQ(archive->SchemaVersion(), Archive::LatestSchemaVersion());
-  EXPECT_GE(Archive::LatestSchemaVersion(), 7);
+  EXPECT_GE(Archive::LatestSchemaVersion(), 8);
   // The old alignment is intact, without covariance; a new one stores it.
   auto old = archive->LoadAlignment(target);
   ASSERT_TRUE(old.ok()) << old.status().ToString();
