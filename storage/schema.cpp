@@ -290,7 +290,7 @@ constexpr const char* kV6PoseSupport = R"sql(
 ALTER TABLE alignments ADD COLUMN support BLOB;
 )sql";
 
-// Version 8 (7 is the alignment covariance's): change reports. One report per (target
+// Version 7: change reports. One report per (target
 // session, reference session): the changes found in the target against the reference (asset
 // frame) and the compared core points (the change map, storage/change_blobs.h). Both
 // sessions are foreign keys with ON DELETE CASCADE: deleting the target takes its reports;
@@ -342,6 +342,13 @@ CREATE TABLE changes (
 );
 )sql";
 
+// Version 8: per-pose covariance of an alignment's placed poses (storage/blobs.h
+// EncodePoseCovariances; deleted with its alignments row, which cascades from sessions); NULL
+// for alignments stored before it (uncertainty unknown).
+constexpr const char* kV8PoseCovariance = R"sql(
+ALTER TABLE alignments ADD COLUMN covariance BLOB;
+)sql";
+
 /// v3 data step: the fingerprint of every vocabulary stored before the column existed.
 Status FillVocabularyFingerprints(Database& db) {
   VLMA_ASSIGN_OR_RETURN(Statement select,
@@ -363,7 +370,7 @@ Status FillVocabularyFingerprints(Database& db) {
   return Status::Ok();
 }
 
-constexpr std::array<Migration, 7> kMigrations = {{
+constexpr std::array<Migration, 8> kMigrations = {{
     {1, "core tables: assets, sessions, keyframes, scans, alignments", kV1CoreTables, nullptr, false},
     {2, "jobs and uploads", kV2JobsUploads, nullptr, false},
     {3, "vocabulary fingerprints; keyframe position and session order indexes", kV3FingerprintsIndexes,
@@ -375,6 +382,7 @@ constexpr std::array<Migration, 7> kMigrations = {{
     {6, "per-pose support of alignments (supported / extrapolated / unsupported)", kV6PoseSupport, nullptr,
      false},
     {7, "change reports: changes between aligned sessions and their change maps", kV7ChangeReports, nullptr, false},
+    {8, "per-pose covariance of alignments (position and rotation uncertainty)", kV8PoseCovariance, nullptr, false},
 }};
 
 }  // namespace

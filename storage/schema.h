@@ -35,6 +35,9 @@ int LatestSchemaVersion();
 constexpr int kPoseSupportSchemaVersion = 6;
 /// The first version with change reports (tables change_reports, changes).
 constexpr int kChangesSchemaVersion = 7;
+/// The first version with alignments.covariance (per-pose 6x6 covariance, blobs.h
+/// EncodePoseCovariances); older files neither store nor load it.
+constexpr int kPoseCovarianceSchemaVersion = 8;
 
 /// Refuses SQLite files that are not vlma archives (another application id, or tables
 /// without ours): FAILED_PRECONDITION. Read-only; run before changing anything (WAL).

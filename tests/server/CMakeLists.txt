@@ -26,3 +26,11 @@ target_compile_definitions(bad_input_test PRIVATE VLMA_SOURCE_DIR="${PROJECT_SOU
 vlma_add_test(NAME changes_api_test
   SOURCES changes_api_test.cpp
   LIBS vlma_service vlma_sim vlma_transport vlma_align vlma_io vlma_core PkgConfig::CPPHTTPLIB)
+# The alignment uncertainty through the API, REST and CLI, over an archive written by the
+# storage fixtures (no alignment runs). Links SQLite for the fixtures' raw access.
+find_package(SQLite3 REQUIRED)
+vlma_add_test(NAME uncertainty_api_test
+  SOURCES uncertainty_api_test.cpp
+  LIBS vlma_service vlma_storage vlma_transport vlma_align vlma_io vlma_core PkgConfig::CPPHTTPLIB SQLite::SQLite3)
+target_include_directories(uncertainty_api_test PRIVATE ${PROJECT_SOURCE_DIR}/tests/storage)
+add_dependencies(uncertainty_api_test vlma)
