@@ -51,20 +51,6 @@ std::vector<std::pair<TimeNs, TimeNs>> AcceptedMatches(const fs::path& csv) {
   return out;
 }
 
-/// Covariances sampled at the aligned trajectory's stamps (nearest sample).
-std::vector<changes::Matrix6d> Resample(const PoseCovariances& c, const Trajectory& t) {
-  std::vector<changes::Matrix6d> out;
-  if (c.stamps.empty()) return out;
-  out.reserve(t.size());
-  for (TimeNs s : t.stamps) {
-    auto it = std::lower_bound(c.stamps.begin(), c.stamps.end(), s);
-    size_t i = static_cast<size_t>(it - c.stamps.begin());
-    if (i == c.stamps.size() || (i > 0 && s - c.stamps[i - 1] < c.stamps[i] - s)) --i;
-    out.push_back(c.covariance[i]);
-  }
-  return out;
-}
-
 class Bar {
  public:
   explicit Bar(bool on) : on_(on && isatty(STDERR_FILENO)) {}
@@ -126,7 +112,7 @@ int RunChangesOffline(const ChangesOfflineArgs& a) {
   if (!a.no_covariance && fs::exists(cov_file)) {
     auto cov = ReadCovarianceCsv(cov_file);
     if (!cov.ok()) return Bad(cov.status().message());
-    tin.covariance = Resample(*cov, *aligned);
+    tin.covariance = changes::CovariancesAt(cov->stamps, cov->covariance, *aligned);
   } else if (!a.no_covariance) {
     std::cerr << "vlma changes: no " << cov_file.string() << ": the LoD has no registration term\n";
   }

@@ -116,6 +116,15 @@ Result<Trajectory> AssetLidarTrajectory(Archive& archive, const SessionRecord& s
   return t;
 }
 
+/// The placement's per-pose covariance at `t`'s stamps; empty when the archive has none
+/// (the root, rigid baselines, alignments stored before schema version 8): then that session
+/// adds no registration term to the LoD.
+std::vector<changes::Matrix6d> PlacementCovariance(Archive& archive, std::int64_t session_id, const Trajectory& t) {
+  auto a = archive.LoadAlignment(session_id);
+  if (!a.ok()) return {};
+  return changes::CovariancesAt(a->T_asset_session_samples.stamps, a->covariance, t);
+}
+
 Result<std::int64_t> ChooseChangeReference(Archive& archive, const SessionRecord& session, double overlap_m) {
   VLMA_ASSIGN_OR_RETURN(const std::vector<SessionRecord> sessions, SessionsByCaptureTime(archive, session.asset_id));
   VLMA_ASSIGN_OR_RETURN(const Trajectory own, AssetLidarTrajectory(archive, session));
@@ -162,9 +171,12 @@ Result<ArchiveChangeResult> DetectChangesInArchive(Archive& archive, std::int64_
   VLMA_ASSIGN_OR_RETURN(const Session tgt_session, ArchivedSession(archive, session_id));
   VLMA_ASSIGN_OR_RETURN(Trajectory ref_traj, AssetLidarTrajectory(archive, reference));
   VLMA_ASSIGN_OR_RETURN(Trajectory tgt_traj, AssetLidarTrajectory(archive, target));
-  // Hook: the pose covariances of both placements go here once the archive stores them.
-  changes::ChangeSessionInput rin{&ref_session, std::move(ref_traj), {}, {}};
-  changes::ChangeSessionInput tin{&tgt_session, std::move(tgt_traj), {}, AcceptedMatches(archive, session_id, reference_id)};
+  // The registration term of the LoD: both placements' pose covariances (asset frame).
+  std::vector<changes::Matrix6d> ref_cov = PlacementCovariance(archive, reference_id, ref_traj);
+  std::vector<changes::Matrix6d> tgt_cov = PlacementCovariance(archive, session_id, tgt_traj);
+  changes::ChangeSessionInput rin{&ref_session, std::move(ref_traj), std::move(ref_cov), {}};
+  changes::ChangeSessionInput tin{&tgt_session, std::move(tgt_traj), std::move(tgt_cov),
+                                  AcceptedMatches(archive, session_id, reference_id)};
 
   std::atomic<bool> stop{false};
   changes::ChangeOptions engine = options.engine;
@@ -224,8 +236,8 @@ Result<changes::Timeline> TimelineInArchive(Archive& archive, std::int64_t asset
   }
   std::vector<changes::TimelineSessionInput> in;
   for (size_t i = 0; i < loaded.size(); ++i) {
-    // Hook: the placement's pose covariance (registration term) once the archive stores it.
-    in.push_back({&loaded[i], placed[i], {}, CaptureTimeNs((*sessions)[i])});
+    in.push_back({&loaded[i], placed[i], PlacementCovariance(archive, (*sessions)[i].id, placed[i]),
+                  CaptureTimeNs((*sessions)[i])});
   }
   return changes::ComputeTimeline(in, point, options);
 }

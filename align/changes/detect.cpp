@@ -156,6 +156,20 @@ void RunCloudToCloud(const Context& ctx, std::vector<CoreResult>* results, Chang
 
 const char* ChangeMethodName(ChangeMethod m) { return m == ChangeMethod::kM3c2 ? "m3c2" : "c2c"; }
 
+std::vector<Matrix6d> CovariancesAt(const std::vector<TimeNs>& stamps, const std::vector<Matrix6d>& covariance,
+                                    const Trajectory& at) {
+  std::vector<Matrix6d> out;
+  if (covariance.empty() || covariance.size() != stamps.size()) return out;
+  out.reserve(at.size());
+  for (TimeNs s : at.stamps) {
+    const auto it = std::lower_bound(stamps.begin(), stamps.end(), s);
+    size_t i = static_cast<size_t>(it - stamps.begin());
+    if (i == stamps.size() || (i > 0 && s - stamps[i - 1] < stamps[i] - s)) --i;
+    out.push_back(covariance[i]);
+  }
+  return out;
+}
+
 const char* ChangeKindName(ChangeKind k) {
   switch (k) {
     case ChangeKind::kLoss: return "loss";

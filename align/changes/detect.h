@@ -187,6 +187,13 @@ struct ChangeReport {
 /// stage name, fraction done [0, 1].
 using ChangeProgress = std::function<void(const std::string& stage, double fraction)>;
 
+/// Per-pose covariances known at `stamps` (strictly increasing, one per `covariance`)
+/// resampled to the poses of `at`: each pose takes the covariance of the nearest stamp
+/// (ChangeSessionInput::covariance from an alignment sampled at other times). Empty when
+/// `covariance` is empty or its size differs from `stamps`'.
+std::vector<Matrix6d> CovariancesAt(const std::vector<TimeNs>& stamps, const std::vector<Matrix6d>& covariance,
+                                    const Trajectory& at);
+
 /// INVALID_ARGUMENT for bad options, a missing session, covariance sizes that do not match
 /// the trajectory, or sessions without usable scans; CANCELLED when options.cancel is set.
 Result<ChangeReport> DetectChanges(const ChangeSessionInput& reference, const ChangeSessionInput& target,
